@@ -1,0 +1,128 @@
+"""``DemoDataset``: the training-sample contract the policy codes against.
+
+A map-style dataset (``len`` / ``[i]``, usable directly by ``torch.utils.data.DataLoader``; it
+holds no open file handles, so forked workers are safe). Sample ``i`` is one 10 Hz step of one
+episode:
+
+    image        uint8   (256, 256, 3)  RGB frame observed before the step's command
+    instruction  str
+    tendons      float32 (2,)           tendon lengths at that frame
+    anchors      float32 (4, 2)         body anchors in normalised image coords of that frame
+    actions      float32 (H, 2)         commands t .. t+H-1; past the episode end the last
+                                        command is repeated
+    action_mask  bool    (H,)           False where ``actions`` is padding
+    task         str
+
+Numeric arrays of all episodes are loaded once at construction (a few MB for the full dataset);
+frames are decoded from PNG on access (~0.7 ms).
+"""
+
+from __future__ import annotations
+
+import bisect
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swim_demos import format as fmt
+from swim_demos.stats import load_stats
+
+DEFAULT_HORIZON = 15
+
+
+class DemoDataset:
+    """Aligned (image, instruction, tendons, anchors, H-step command chunk) samples."""
+
+    def __init__(self, root: str | Path, horizon: int = DEFAULT_HORIZON,
+                 tasks: list[str] | None = None):
+        if not isinstance(horizon, int) or horizon < 1:
+            raise ValueError(f"horizon must be a positive integer, got {horizon!r}")
+        self.root = Path(root)
+        self.horizon = horizon
+        self.manifest = fmt.check_manifest(self.root)
+        index_path = self.root / fmt.EPISODES
+        self.stats = self._normalisation_stats(load_stats(self.root))
+        index_bytes = index_path.read_bytes() if index_path.exists() else b""
+        episodes = [e for _, e in fmt.iter_jsonl(index_path)]
+        if tasks is not None:
+            episodes = [e for e in episodes if e.get("task") in set(tasks)]
+        if not episodes:
+            raise fmt.DatasetFormatError(index_path, "lists no episodes"
+                                         + (f" of tasks {tasks}" if tasks else ""))
+        self.episodes: list[dict[str, Any]] = episodes
+        self.fingerprint: str = fmt.fingerprint_of(index_bytes)
+        self._commands: list[np.ndarray] = []
+        self._tendons: list[np.ndarray] = []
+        self._anchors: list[np.ndarray] = []
+        starts = [0]
+        for lineno, e in enumerate(episodes, 1):
+            for key in ("path", "length", "instruction", "task"):
+                if key not in e:
+                    raise fmt.DatasetFormatError(index_path, f"episode {lineno} lacks {key!r}")
+            ep_dir = self.root / e["path"]
+            n = int(e["length"])
+            self._commands.append(fmt.load_array(ep_dir / "commands.npy", "commands", n))
+            self._tendons.append(fmt.load_array(ep_dir / "tendons.npy", "tendons", n))
+            self._anchors.append(fmt.load_array(ep_dir / "anchors.npy", "anchors", n))
+            frames = ep_dir / fmt.FRAMES
+            if not frames.is_dir():
+                raise fmt.DatasetFormatError(frames, "frames directory is missing")
+            missing = [fmt.frame_name(t) for t in (0, n - 1) if not (frames / fmt.frame_name(t)).exists()]
+            if missing:
+                raise fmt.DatasetFormatError(frames / missing[0], "frame file is missing (truncated episode)")
+            starts.append(starts[-1] + n)
+        self._starts = starts
+
+    @staticmethod
+    def _normalisation_stats(stats: dict[str, Any]) -> dict[str, dict[str, list[float]]]:
+        return {g: {k: list(map(float, stats[g][k])) for k in ("q01", "q99", "min", "max", "mean", "std")}
+                for g in ("commands", "tendons")}
+
+    def __len__(self) -> int:
+        return self._starts[-1]
+
+    def locate(self, index: int) -> tuple[int, int]:
+        """(episode number, step) of a flat sample index."""
+        if index < 0:
+            index += len(self)
+        if not 0 <= index < len(self):
+            raise IndexError(f"sample index {index} out of range for {len(self)} samples")
+        ep = bisect.bisect_right(self._starts, index) - 1
+        return ep, index - self._starts[ep]
+
+    def action_chunk(self, ep: int, t: int) -> tuple[np.ndarray, np.ndarray]:
+        cmds = self._commands[ep]
+        idx = np.arange(t, t + self.horizon)
+        mask = idx < len(cmds)
+        return cmds[np.minimum(idx, len(cmds) - 1)].copy(), mask
+
+    def frame(self, ep: int, t: int) -> np.ndarray:
+        return fmt.decode_png(self.root / self.episodes[ep]["path"] / fmt.FRAMES / fmt.frame_name(t))
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        ep, t = self.locate(int(index))
+        actions, mask = self.action_chunk(ep, t)
+        e = self.episodes[ep]
+        return {
+            "image": self.frame(ep, t),
+            "instruction": e["instruction"],
+            "tendons": self._tendons[ep][t].copy(),
+            "anchors": self._anchors[ep][t].copy(),
+            "actions": actions,
+            "action_mask": mask,
+            "task": e["task"],
+        }
+
+    def episode_arrays(self, ep: int) -> dict[str, np.ndarray]:
+        """All arrays of one episode (for plots and checks), backbone included."""
+        d = self.root / self.episodes[ep]["path"]
+        n = int(self.episodes[ep]["length"])
+        return {
+            "commands": self._commands[ep], "tendons": self._tendons[ep], "anchors": self._anchors[ep],
+            "backbone": fmt.load_array(d / "backbone.npy", "backbone", n),
+        }
+
+    def __repr__(self) -> str:
+        return (f"DemoDataset({str(self.root)!r}, episodes={len(self.episodes)}, samples={len(self)}, "
+                f"horizon={self.horizon}, fingerprint={self.fingerprint})")
