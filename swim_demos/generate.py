@@ -1,0 +1,324 @@
+"""Parallel, resumable, deterministic generation of the demonstration dataset.
+
+For every training condition of each task: ask the task's expert for ``n_per_condition`` distinct
+successful command sequences, replay each *with rendering*, record per 10 Hz step the frame
+observed before the command, the tendon lengths, the command, the 4 anchors and the backbone,
+re-check success on the replayed final state, and commit the condition atomically
+(``swim_demos.writer``). Workers are separate processes (spawned, each with its own MuJoCo/EGL
+context); the parent only schedules, shows a progress bar and rebuilds index + stats at the end.
+
+Determinism: the expert's rng for a condition is seeded from (base seed, condition id) only, so
+the result does not depend on worker count or scheduling order; the index is written in the
+sampler's condition order. Resume: conditions already complete on disk are skipped; temp dirs of
+killed workers are deleted; a manifest with a different config is refused.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import sys
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import asdict, dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swim_demos import format as fmt
+from swim_demos.writer import ConditionWriter, completed_conditions, rebuild_index, remove_partial
+
+TASKS = ("packing", "reaching", "grasping")
+
+
+@dataclass
+class GenerateConfig:
+    """What to generate. ``conditions`` caps the conditions per task (None = the paper's counts)."""
+
+    out: str
+    tasks: tuple[str, ...] = TASKS
+    conditions: int | None = None
+    workers: int = 2
+    seed: int = 0
+    n_per_condition: int = 4
+    split: str = "train"
+    sampler_seed: int = 0  # the condition split's seed (spirob.sampling); keep 0 = paper splits
+    progress: bool = True
+
+    def validate(self) -> "GenerateConfig":
+        for t in self.tasks:
+            if t not in TASKS:
+                raise ValueError(f"tasks: unknown task {t!r} (expected one of {', '.join(TASKS)})")
+        if not self.tasks:
+            raise ValueError("tasks: at least one task is required")
+        if self.conditions is not None and self.conditions < 1:
+            raise ValueError(f"conditions: must be >= 1, got {self.conditions}")
+        if self.workers < 1:
+            raise ValueError(f"workers: must be >= 1, got {self.workers}")
+        if self.n_per_condition < 1:
+            raise ValueError(f"n_per_condition: must be >= 1, got {self.n_per_condition}")
+        if self.split not in ("train", "test"):
+            raise ValueError(f"split: must be 'train' or 'test', got {self.split!r}")
+        return self
+
+    def identity(self) -> dict[str, Any]:
+        """The settings that must match for a resume to be valid."""
+        return {"seed": self.seed, "n_per_condition": self.n_per_condition, "split": self.split,
+                "sampler_seed": self.sampler_seed}
+
+
+def condition_seed(base_seed: int, condition_id: str) -> int:
+    """A stable 63-bit seed from the base seed and the condition id (independent of scheduling)."""
+    h = hashlib.sha256(f"{base_seed}:{condition_id}".encode()).digest()
+    return int.from_bytes(h[:8], "little") >> 1
+
+
+@dataclass
+class Job:
+    task: str
+    order: int
+    spec: dict[str, Any]
+    seed: int
+    n: int
+    out: str
+
+
+# ----- worker side ------------------------------------------------------------------------------
+
+_WORKER_ENV: dict[str, Any] = {}
+
+
+def _worker_envs():
+    """One rendering and one physics-only env per worker process, built lazily."""
+    if not _WORKER_ENV:
+        from swim_demos import sim
+
+        _WORKER_ENV["render"] = sim.make_env(render=True)
+        _WORKER_ENV["physics"] = sim.make_env(render=False)
+    return _WORKER_ENV["render"], _WORKER_ENV["physics"]
+
+
+def run_condition(job: Job) -> dict[str, Any]:
+    """Plan, replay with rendering, verify and commit one condition; returns a timing summary."""
+    from spirob.scene import SceneSpec
+    from swim_demos import sim
+    from swim_demos.experts.base import ExpertPlanError, check_plan, get_expert, min_pairwise_distance
+
+    spec = SceneSpec.from_dict(job.spec)
+    render_env, _ = _worker_envs()
+    tmin, tmax = sim.torque_range(render_env)
+    expert = get_expert(job.task)
+    rng = np.random.default_rng(job.seed)
+    summary: dict[str, Any] = {"condition_id": spec.condition_id, "task": job.task, "status": "ok"}
+    t0 = time.perf_counter()
+    try:
+        seqs = expert.plan(spec, rng, n=job.n)
+        dmin = check_plan(seqs, job.n, tmin, tmax, where=f"{job.task} expert on {spec.condition_id}")
+        error = None
+    except ExpertPlanError as exc:
+        seqs, dmin, error = [], float("nan"), str(exc)
+    search = expert.last_search.to_dict() if expert.last_search is not None else {}
+    summary["search_seconds"] = time.perf_counter() - t0
+    summary["search"] = search
+
+    writer = ConditionWriter(job.out, spec.condition_id)
+    try:
+        t1 = time.perf_counter()
+        render_s = 0.0
+        for k, cmds in enumerate(seqs):
+            cmds = np.asarray(cmds, np.float32)
+            writer.begin_episode()
+            obs = sim.reset(render_env, spec)
+            for t in range(len(cmds)):
+                writer.add_step(obs.image, obs.tendons, cmds[t], obs.anchors, obs.backbone)
+                tr = time.perf_counter()
+                obs = sim.step(render_env, cmds[t])
+                render_s += time.perf_counter() - tr
+            result = sim.evaluate(render_env, spec)
+            if not result.success:
+                raise ExpertPlanError(
+                    f"{spec.condition_id}: sequence {k} succeeded in the expert's rollout but failed "
+                    f"on the rendered replay ({result.reason}); the expert is not deterministic or "
+                    f"uses a different env configuration")
+            writer.end_episode(obs.image, obs.backbone, {
+                "task": job.task, "instruction": spec.instruction, "seed": job.seed,
+                "success": bool(result.success), "success_metrics": _plain(result.metrics),
+                "final_tendons": np.asarray(obs.tendons, float).tolist(),
+                "final_anchors": np.asarray(obs.anchors, float).tolist(),
+                "expert": {"min_pairwise_distance": dmin, "search": search},
+            })
+        summary["replay_seconds"] = time.perf_counter() - t1
+        summary["sim_render_seconds"] = render_s
+        summary["write_seconds"] = writer.write_seconds
+        summary["frames"] = writer.frames_written
+        if error is not None:
+            summary["status"], summary["error"] = "failed", error
+        writer.commit({
+            "task": job.task, "order": job.order, "seed": job.seed, "spec": job.spec,
+            "status": summary["status"], "error": error, "n_requested": job.n,
+            "min_pairwise_distance": dmin, "search": search,
+            "commands": [np.asarray(s, float).tolist() for s in seqs],
+        })
+    except BaseException:
+        writer.abort()
+        raise
+    return summary
+
+
+def _plain(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (np.floating, np.integer, np.bool_)):
+        return obj.item()
+    return obj
+
+
+def _worker_init() -> None:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+# ----- parent side ------------------------------------------------------------------------------
+
+def plan_jobs(cfg: GenerateConfig) -> list[Job]:
+    from spirob.sampling import sample_conditions
+
+    jobs: list[Job] = []
+    for task in cfg.tasks:
+        specs = sample_conditions(task, cfg.split, n=cfg.conditions, seed=cfg.sampler_seed)
+        for i, spec in enumerate(specs):
+            jobs.append(Job(task, len(jobs), spec.to_dict(), condition_seed(cfg.seed, spec.condition_id),
+                            cfg.n_per_condition, cfg.out))
+    return jobs
+
+
+def _open_manifest(cfg: GenerateConfig) -> dict[str, Any]:
+    root = Path(cfg.out)
+    path = root / fmt.MANIFEST
+    if path.exists():
+        manifest = fmt.check_manifest(root)
+        old = manifest.get("generation", {}).get("identity")
+        if old != cfg.identity():
+            raise fmt.DatasetFormatError(path, f"was generated with {old}, this run asks for "
+                                         f"{cfg.identity()}; use a new --out or the same settings")
+        return manifest
+    root.mkdir(parents=True, exist_ok=True)
+    manifest = {"format": fmt.FORMAT_NAME, "format_version": fmt.FORMAT_VERSION,
+                "status": "generating", "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
+                "frame_encoding": "png", "image_shape": list(fmt.IMAGE_SHAPE),
+                "control_dt": 0.1, "command_units": "N m, [left drive, right drive]",
+                "generation": {"identity": cfg.identity()}}
+    fmt.write_json_atomic(path, manifest)
+    return manifest
+
+
+def generate(cfg: GenerateConfig) -> dict[str, Any]:
+    """Run (or resume) a generation; returns the summary that is also stored in the manifest."""
+    cfg.validate()
+    root = Path(cfg.out)
+    manifest = _open_manifest(cfg)
+    removed = remove_partial(root)
+    jobs = plan_jobs(cfg)
+    done = completed_conditions(root)
+    todo = [j for j in jobs if j.spec["condition_id"] not in done]
+    t_start = time.perf_counter()
+    summaries: list[dict[str, Any]] = []
+    if removed:
+        print(f"resume: removed {len(removed)} partial condition(s)", file=sys.stderr)
+    if done:
+        print(f"resume: {len(done)} condition(s) already complete, {len(todo)} to go", file=sys.stderr)
+    if todo:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), unit="cond",
+                   desc="demos", disable=not cfg.progress, dynamic_ncols=True)
+        ctx = get_context("spawn")
+        with ProcessPoolExecutor(max_workers=min(cfg.workers, len(todo)), mp_context=ctx,
+                                 initializer=_worker_init) as pool:
+            pending = {pool.submit(run_condition, j) for j in todo}
+            while pending:
+                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    s = fut.result()  # a bug in a worker aborts the run; completed work stays
+                    summaries.append(s)
+                    bar.update(1)
+                    bar.set_postfix_str(f"{s['task']} {s['status']}")
+        bar.close()
+    wall = time.perf_counter() - t_start
+    return finalize(root, jobs, manifest, summaries, wall)
+
+
+def finalize(root: Path, jobs: list[Job], manifest: dict[str, Any],
+             summaries: list[dict[str, Any]], wall: float) -> dict[str, Any]:
+    """Rebuild index and stats from what is on disk and record a run summary in the manifest."""
+    from swim_demos.stats import stats_from_disk, write_stats
+
+    order = [j.spec["condition_id"] for j in jobs]
+    entries = rebuild_index(root, order)
+    done = completed_conditions(root)
+    missing = [c for c in order if c not in done]
+    if entries:
+        write_stats(root, stats_from_disk(root))
+    run = summarize(done, summaries, wall)
+    runs = manifest.get("runs", []) + [run]
+    index_bytes = (root / fmt.EPISODES).read_bytes()
+    manifest.update({
+        "status": "complete" if not missing else "incomplete",
+        "n_episodes": len(entries),
+        "n_conditions": len(done),
+        "missing_conditions": missing,
+        "fingerprint": fmt.fingerprint_of(index_bytes),
+        "runs": runs,
+    })
+    fmt.write_json_atomic(root / fmt.MANIFEST, manifest)
+    return run
+
+
+def summarize(done: dict[str, dict[str, Any]], summaries: list[dict[str, Any]], wall: float) -> dict[str, Any]:
+    """Acceptance rates (from all complete conditions) and this run's timing split."""
+    per_task: dict[str, dict[str, Any]] = {}
+    for meta in done.values():
+        t = per_task.setdefault(meta["task"], {"conditions": 0, "failed": 0, "episodes": 0,
+                                               "rollouts": 0, "accepted": 0})
+        t["conditions"] += 1
+        t["failed"] += meta["status"] != "ok"
+        t["episodes"] += len(meta["episodes"])
+        t["rollouts"] += meta["search"].get("rollouts", 0)
+        t["accepted"] += meta["search"].get("accepted", 0)
+    for t in per_task.values():
+        t["acceptance_rate"] = t["accepted"] / t["rollouts"] if t["rollouts"] else None
+    frames = sum(s.get("frames", 0) for s in summaries)
+    tot = lambda k: sum(s.get(k, 0.0) for s in summaries)  # noqa: E731
+    return {
+        "wall_seconds": wall, "conditions_this_run": len(summaries), "per_task": per_task,
+        "search_seconds": tot("search_seconds"), "replay_seconds": tot("replay_seconds"),
+        "sim_render_seconds": tot("sim_render_seconds"), "write_seconds": tot("write_seconds"),
+        "frames": frames,
+        "write_ms_per_frame": 1e3 * tot("write_seconds") / frames if frames else None,
+        "render_ms_per_frame": 1e3 * tot("sim_render_seconds") / frames if frames else None,
+    }
+
+
+def format_summary(run: dict[str, Any], root: Path | None = None) -> str:
+    lines = [f"{'task':<10}{'conds':>6}{'failed':>7}{'episodes':>9}{'rollouts':>9}{'accept':>8}"]
+    for task, t in sorted(run["per_task"].items()):
+        acc = "-" if t["acceptance_rate"] is None else f"{100 * t['acceptance_rate']:.0f}%"
+        lines.append(f"{task:<10}{t['conditions']:>6}{t['failed']:>7}{t['episodes']:>9}{t['rollouts']:>9}{acc:>8}")
+    lines.append(
+        f"this run: {run['conditions_this_run']} conditions in {run['wall_seconds']:.1f} s wall; "
+        f"worker time: search {run['search_seconds']:.1f} s, replay {run['replay_seconds']:.1f} s "
+        f"(sim+render {run['sim_render_seconds']:.1f} s, write {run['write_seconds']:.1f} s)")
+    if run["frames"]:
+        lines.append(f"{run['frames']} frames: sim+render {run['render_ms_per_frame']:.2f} ms/frame, "
+                     f"write {run['write_ms_per_frame']:.2f} ms/frame")
+    if root is not None:
+        size = sum(p.stat().st_size for p in Path(root).rglob("*") if p.is_file())
+        lines.append(f"dataset size on disk: {size / 2**20:.1f} MiB")
+    return "\n".join(lines)
