@@ -1,0 +1,403 @@
+"""Seeded condition samplers for packing, reaching and grasping with disjoint train/test splits.
+
+A *condition* is one ``SceneSpec``. ``sample_conditions(task, split, n=None, seed=0)`` returns the
+paper's default counts (train 18 / 32 / 148, test 50 / 50 / 100 for packing / reaching /
+grasping) with stable ids like ``grasping-train-0007``.
+
+Disjointness is by construction, independent of counts and seeds: every candidate condition has
+a low-dimensional *key* (packing: direction, total reset bend, where the bend sits, S-shape
+amplitude; reaching/grasping: target shape, colour and a 1.5 cm cell of its position), the key
+is quantised into a cell, and a fixed hash of the cell assigns it to train or test. A sampler
+draws candidates from its own seeded stream and keeps only those whose cell belongs to its
+split, so no test condition shares a cell with any train condition (of any seed or size).
+
+Regions (base frame: base at the origin pointing +x, left = +y; lengths as fractions of the
+default model's body length L, ``spirob.model.SpiRobParams``) are named constants below so they
+can be tuned once the experts exist. Every returned spec has passed ``SceneSpec.validate()``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from spirob.instructions import Phrasing, make_instruction
+from spirob.scene import (
+    DEFAULT_WORKSPACE,
+    Colour,
+    Direction,
+    ObjectSpec,
+    RobotSpec,
+    Role,
+    SceneSpec,
+    SceneSpecError,
+    Shape,
+    Task,
+)
+from spirob.state import BodyState
+
+SPLITS = ("train", "test")
+
+#: The paper's condition counts (Table "Simulation demonstration and evaluation dataset", Sec. V-B).
+DEFAULT_COUNTS: dict[tuple[Task, str], int] = {
+    (Task.PACKING, "train"): 18,
+    (Task.REACHING, "train"): 32,
+    (Task.GRASPING, "train"): 148,
+    (Task.PACKING, "test"): 50,
+    (Task.REACHING, "test"): 50,
+    (Task.GRASPING, "test"): 100,
+}
+
+N_JOINTS = 24
+
+# ----- body geometry ------------------------------------------------------------------------
+def nominal_links() -> tuple[np.ndarray, np.ndarray]:
+    """Link lengths and half-widths of the default simulated SpiRob (``spirob.model``)."""
+    from spirob.model import SpiRobParams  # numpy-only module; no MuJoCo import
+
+    p = SpiRobParams()
+    return p.link_lengths(), p.link_widths() / 2.0
+
+
+def body_length() -> float:
+    """Arc length of the default body, m (regions below scale with it)."""
+    return float(nominal_links()[0].sum())
+
+
+def body_from_joints(
+    joint_angles: np.ndarray | tuple[float, ...],
+    lengths: np.ndarray | None = None,
+    half_widths: np.ndarray | None = None,
+    base: tuple[float, float, float] = (0.0, 0.0, 0.0),
+) -> BodyState:
+    """Forward kinematics of the planar chain: joint i sits at the start of link i+1.
+
+    The first link leaves the base along ``base`` yaw; a body with J joints has J+1 links.
+    """
+    q = np.asarray(joint_angles, dtype=float)
+    if lengths is None or half_widths is None:
+        lengths, half_widths = nominal_links()
+    if len(lengths) != len(q) + 1:
+        raise ValueError(f"lengths: {len(lengths)} links do not match {len(q)} joints (need J+1)")
+    headings = base[2] + np.concatenate([[0.0], np.cumsum(q)])
+    steps = np.stack([np.cos(headings), np.sin(headings)], axis=1) * np.asarray(lengths)[:, None]
+    backbone = np.vstack([[base[:2]], np.asarray(base[:2]) + np.cumsum(steps, axis=0)])
+    return BodyState(backbone=backbone, link_half_widths=np.asarray(half_widths, float), joint_angles=q)
+
+
+# ----- regions and sampling constants ------------------------------------------------------
+@dataclass(frozen=True)
+class PackingRegion:
+    """Initial configurations (u_i = i/23, J = 24 joints).
+
+    q_i = bend * w_i + 2 * s_shape * sin(2 pi u_i) / sum|sin|, w_i = exp(skew (u_i - 1/2)) / sum.
+    ``bend`` is the total reset bend (either sign, so some conditions start bent *against* the
+    instructed direction); ``skew`` moves it towards the tip (> 0) or the base (< 0); ``s_shape``
+    is the heading swing of an added S-shaped component. The limits keep the start a gentle,
+    plausible rest pose (|q_i| <= max_joint, total bend <= 90 deg), far from the full turn the
+    packing check demands.
+    """
+
+    bend_deg: tuple[float, float] = (-90.0, 90.0)
+    skew: tuple[float, float] = (-1.5, 1.5)
+    s_shape_deg: tuple[float, float] = (-30.0, 30.0)
+    max_joint_deg: float = 12.0
+    cell: tuple[float, float] = (10.0, 2.5)  # split-key quantisation of (bend, moment), deg
+
+
+@dataclass(frozen=True)
+class GraspRegion:
+    """Grasp targets beside the distal half of the body, where its tip-first curl wraps them.
+
+    ``x_frac`` is the target centre's position along the rest line as a fraction of the body
+    length L; the centre sits ``size + gap`` to either side (the left tendon curls to +y, the
+    right one to -y), ``gap`` measured from the footprint's circumcircle to the rest line, so
+    the straight body (half-width ~ 6..9 mm there) clears it by >= ~1.2 cm at reset. Sizes are
+    circumradii small enough that ~300 deg of wrap fits in the distal half (0.21 m) whose joints
+    (25 deg limit on 5..15 mm links) can bend to radii of 1..3.5 cm.
+    """
+
+    x_frac: tuple[float, float] = (0.45, 0.75)
+    gap: tuple[float, float] = (0.022, 0.040)
+    size: tuple[float, float] = (0.018, 0.030)
+
+
+@dataclass(frozen=True)
+class ReachRegion:
+    """Reach targets farther out: polar about the base (range as a fraction of L, bearing).
+
+    The distal quarter sweeps this band when one tendon curls the body by 40..200 deg and the
+    other tendon stiffens or retracts it: range 0.35..0.85 L, bearing 25..110 deg off the rest
+    line to either side. Targets near the rest line are excluded (the straight body would already
+    touch them); the sampler also rejects any target the straight body already reaches.
+    """
+
+    range_frac: tuple[float, float] = (0.35, 0.85)
+    bearing_deg: tuple[float, float] = (25.0, 110.0)
+    size: tuple[float, float] = (0.018, 0.034)
+
+
+PACKING_REGION = PackingRegion()
+GRASP_REGION = GraspRegion()
+REACH_REGION = ReachRegion()
+
+#: Number of distractors per reaching/grasping scene (inclusive range).
+DISTRACTOR_COUNT = (2, 3)
+#: Distractor circumradius range, m.
+DISTRACTOR_SIZE = (0.015, 0.032)
+#: Minimum clearance between any two objects' circumcircles, m (no two objects overlap; the gap
+#: also keeps distractors out of the body's wrapping path around the target).
+OBJECT_GAP = 0.02
+#: Distractors stay this far (circumcircle gap) from the grasp/reach target, m.
+DISTRACTOR_TARGET_GAP = 0.04
+#: Every object's outline stays at least this far from the straight body's surface at reset, m
+#: (checked on the model's real, tapered straight body, not only on the nominal rest line).
+RESET_CLEARANCE = 0.010
+#: Reach targets must start at least this far from the straight body's distal quarter, m
+#: (twice the reaching threshold: the reset pose must never already count as reached).
+REACH_START_GAP = 0.03
+#: Cell size of the target-position key that assigns conditions to splits, m.
+POSITION_CELL = 0.015
+OBJECT_HEIGHT = (0.025, 0.04)
+RECT_ASPECT = (0.45, 0.8)
+#: Fraction of key cells assigned to the test split.
+TEST_FRACTION = 0.5
+MAX_TRIES = 200
+
+
+def split_of_cell(task: Task, cell: tuple) -> str:
+    """Fixed (seed-independent) train/test assignment of a quantised condition key."""
+    digest = hashlib.blake2b(repr((task.value, cell)).encode(), digest_size=8).digest()
+    u = int.from_bytes(digest, "little") / 2**64
+    return "test" if u < TEST_FRACTION else "train"
+
+
+def condition_key(spec: SceneSpec) -> tuple:
+    """The quantised key whose cell decides a condition's split (see module docstring)."""
+    if spec.task is Task.PACKING:
+        params = packing_params(spec.robot.reset_joints)
+        cell = tuple(int(math.floor(v / c)) for v, c in zip(params, PACKING_REGION.cell))
+        return (spec.direction.value if spec.direction else None,) + cell
+    tgt = spec.target
+    if tgt is None:
+        raise ValueError(f"{spec.condition_id or 'spec'}: a {spec.task.value} condition has no target")
+    return (
+        tgt.shape.value,
+        tgt.colour.value,
+        int(math.floor(tgt.x / POSITION_CELL)),
+        int(math.floor(tgt.y / POSITION_CELL)),
+    )
+
+
+# ----- packing ------------------------------------------------------------------------------
+def packing_joints(bend_deg: float, skew: float, s_shape_deg: float, n: int = N_JOINTS) -> np.ndarray:
+    """Smooth reset curve from the three packing parameters (see ``PackingRegion``)."""
+    u = np.linspace(0.0, 1.0, n)
+    w = np.exp(skew * (u - 0.5))
+    w /= w.sum()
+    s = np.sin(2 * math.pi * u)
+    s /= np.abs(s).sum()
+    return np.radians(bend_deg * w + s_shape_deg * s * 2.0)
+
+
+def packing_params(joints: tuple[float, ...]) -> tuple[float, float]:
+    """Two linear shape descriptors of a reset curve, in degrees: total bend and its first moment.
+
+    ``bend = sum(q_i)``; ``moment = sum(q_i * (u_i - 0.5))`` with u_i = i/(J-1) (> 0 when the bend
+    sits towards the tip, and the S-shaped component shows up here too). Both are linear in q, so
+    a spec round-tripped through YAML (rounded angles) lands in the same cell.
+    """
+    q = np.degrees(np.asarray(joints, float))
+    if q.size == 0:
+        return (0.0, 0.0)
+    u = np.linspace(0.0, 1.0, q.size)
+    return float(q.sum()), float(np.dot(q, u - 0.5))
+
+
+def _sample_packing(rng: np.random.Generator, split: str, index: int, phrasing: Phrasing) -> SceneSpec:
+    reg = PACKING_REGION
+    direction = (Direction.LEFT, Direction.RIGHT)[index % 2]  # balanced directions
+    for _ in range(MAX_TRIES):
+        bend = rng.uniform(*reg.bend_deg)
+        skew = rng.uniform(*reg.skew)
+        s_amp = rng.uniform(*reg.s_shape_deg)
+        q = packing_joints(bend, skew, s_amp)
+        if np.max(np.abs(np.degrees(q))) > reg.max_joint_deg:
+            continue
+        q = tuple(round(float(v), 5) for v in q)
+        spec = SceneSpec(
+            task=Task.PACKING,
+            instruction=make_instruction(Task.PACKING, direction=direction, rng=rng, phrasing=phrasing),
+            robot=RobotSpec(reset_joints=q),
+            direction=direction,
+        )
+        body = body_from_joints(q)
+        if not all(DEFAULT_WORKSPACE.contains(x, y, margin=0.02) for x, y in body.backbone):
+            continue
+        if split_of_cell(Task.PACKING, condition_key(spec)) == split:
+            return spec
+    raise RuntimeError(f"packing sampler: no {split} condition found in {MAX_TRIES} tries")
+
+
+# ----- reaching / grasping ------------------------------------------------------------------
+def _random_object(
+    rng: np.random.Generator, shape: Shape, colour: Colour, x: float, y: float, size: float, role: Role
+) -> ObjectSpec:
+    aspect = round(float(rng.uniform(*RECT_ASPECT)), 3) if shape is Shape.RECTANGULAR_PRISM else 0.6
+    return ObjectSpec(
+        shape=shape,
+        colour=colour,
+        x=round(float(x), 4),
+        y=round(float(y), 4),
+        yaw=round(float(rng.uniform(-math.pi, math.pi)), 4),
+        size=round(float(size), 4),
+        height=round(float(rng.uniform(*OBJECT_HEIGHT)), 4),
+        aspect=aspect,
+        role=role,
+        anchored=True,
+    )
+
+
+def _target_xy(task: Task, rng: np.random.Generator) -> tuple[float, float, float]:
+    side = 1.0 if rng.random() < 0.5 else -1.0
+    length = body_length()
+    if task is Task.GRASPING:
+        reg = GRASP_REGION
+        size = rng.uniform(*reg.size)
+        return length * rng.uniform(*reg.x_frac), side * (size + rng.uniform(*reg.gap)), size
+    reg = REACH_REGION
+    size = rng.uniform(*reg.size)
+    rho = length * rng.uniform(*reg.range_frac)
+    bearing = math.radians(rng.uniform(*reg.bearing_deg))
+    return rho * math.cos(bearing), side * rho * math.sin(bearing), size
+
+
+def _clear(obj: ObjectSpec, others: list[ObjectSpec], gap: float) -> bool:
+    return all(math.hypot(obj.x - o.x, obj.y - o.y) >= obj.size + o.size + gap for o in others)
+
+
+def _straight_body() -> BodyState:
+    return body_from_joints(np.zeros(N_JOINTS))
+
+
+def _reset_gap(obj: ObjectSpec) -> float:
+    """Gap between the object's outline and the straight body's surface, m."""
+    from spirob.success import surface_gaps
+
+    return float(surface_gaps(_straight_body(), obj)[2].min())
+
+
+def _distal_gap(obj: ObjectSpec) -> float:
+    from spirob.success import reaching_success
+
+    return reaching_success(_straight_body(), obj).metrics["distal_gap_m"]
+
+
+def _valid(spec: SceneSpec) -> bool:
+    try:
+        spec.validate()
+    except SceneSpecError:
+        return False
+    return True
+
+
+def _sample_object_scene(
+    task: Task, rng: np.random.Generator, split: str, phrasing: Phrasing
+) -> SceneSpec:
+    shapes, colours = list(Shape), list(Colour)
+    for _ in range(MAX_TRIES):
+        shape, colour = shapes[rng.integers(len(shapes))], colours[rng.integers(len(colours))]
+        x, y, size = _target_xy(task, rng)
+        target = _random_object(rng, shape, colour, x, y, size, Role.TARGET)
+        probe = SceneSpec(task=task, instruction="probe", objects=(target,))
+        if not _valid(probe) or split_of_cell(task, condition_key(probe)) != split:
+            continue
+        if _reset_gap(target) < RESET_CLEARANCE:
+            continue
+        if task is Task.REACHING and _distal_gap(target) < REACH_START_GAP:
+            continue
+        objects = [target]
+        n_distractors = int(rng.integers(DISTRACTOR_COUNT[0], DISTRACTOR_COUNT[1] + 1))
+        for _ in range(MAX_TRIES):
+            if len(objects) == 1 + n_distractors:
+                break
+            # The instruction must stay unambiguous: no distractor repeats the target's name.
+            d_shape, d_colour = shapes[rng.integers(len(shapes))], colours[rng.integers(len(colours))]
+            if (d_shape, d_colour) == (shape, colour):
+                continue
+            ws = DEFAULT_WORKSPACE
+            d_size = rng.uniform(*DISTRACTOR_SIZE)
+            dx = rng.uniform(ws.x_min + d_size, ws.x_max - d_size)
+            dy = rng.uniform(ws.y_min + d_size, ws.y_max - d_size)
+            cand = _random_object(rng, d_shape, d_colour, dx, dy, d_size, Role.DISTRACTOR)
+            if not _clear(cand, objects[1:], OBJECT_GAP) or not _clear(cand, [target], DISTRACTOR_TARGET_GAP):
+                continue
+            if not _valid(SceneSpec(task=task, instruction="probe", objects=(target, cand))):
+                continue
+            if _reset_gap(cand) < RESET_CLEARANCE:
+                continue
+            objects.append(cand)
+        if len(objects) != 1 + n_distractors:
+            continue
+        return SceneSpec(
+            task=task,
+            instruction=make_instruction(task, target=target, rng=rng, phrasing=phrasing),
+            objects=tuple(objects),
+        )
+    raise RuntimeError(f"{task.value} sampler: no {split} condition found in {MAX_TRIES} tries")
+
+
+# ----- public API ---------------------------------------------------------------------------
+def default_count(task: Task | str, split: str) -> int:
+    return DEFAULT_COUNTS[(Task(task), _check_split(split))]
+
+
+def _check_split(split: str) -> str:
+    if split not in SPLITS:
+        raise ValueError(f"split: unknown value {split!r} (expected one of: {', '.join(SPLITS)})")
+    return split
+
+
+def sample_conditions(
+    task: Task | str,
+    split: str,
+    n: int | None = None,
+    seed: int = 0,
+    phrasing: Phrasing | str = Phrasing.TRAIN,
+) -> list[SceneSpec]:
+    """The ``split`` conditions of ``task``: ``n`` of them (default: the paper's count).
+
+    Reproducible: the same (task, split, seed) gives the same list, and a longer list extends a
+    shorter one (condition i depends only on (task, split, seed, i)). ``phrasing="heldout"``
+    words the instructions with templates never used in training.
+    """
+    try:
+        task = Task(task)
+    except ValueError:
+        raise ValueError(f"task: unknown value {task!r} (expected one of: {', '.join(t.value for t in Task)})") from None
+    _check_split(split)
+    phrasing = Phrasing(phrasing)
+    if n is None:
+        n = default_count(task, split)
+    if not isinstance(n, int) or n < 0:
+        raise ValueError(f"n: must be a non-negative integer, got {n!r}")
+    return [get_condition(task, split, i, seed, phrasing) for i in range(n)]
+
+
+def get_condition(
+    task: Task | str, split: str, index: int, seed: int = 0, phrasing: Phrasing | str = Phrasing.TRAIN
+) -> SceneSpec:
+    """Condition ``index`` of a split (only that condition's stream is drawn)."""
+    task = Task(task)
+    _check_split(split)
+    if not isinstance(index, int) or index < 0:
+        raise ValueError(f"index: must be a non-negative integer, got {index!r}")
+    rng = np.random.default_rng([int(seed), list(Task).index(task), SPLITS.index(split), index])
+    if task is Task.PACKING:
+        spec = _sample_packing(rng, split, index, Phrasing(phrasing))
+    else:
+        spec = _sample_object_scene(task, rng, split, Phrasing(phrasing))
+    return replace(spec, condition_id=f"{task.value}-{split}-{index:04d}").validate()
