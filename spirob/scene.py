@@ -86,12 +86,14 @@ SHAPE_NAMES: dict[Shape, str] = {
 class Workspace:
     """The reachable table area (base frame at the origin) and the limits a spec must respect."""
 
-    x_min: float = -0.20
+    # Matches the default SpiRobParams (body length 0.425 m, curl radii ~0.01..0.09 m) and the
+    # default top-down camera window x in [-0.175, 0.525], y in [-0.35, 0.35] (spirob/README.md).
+    x_min: float = -0.10
     x_max: float = 0.45
-    y_min: float = -0.32
-    y_max: float = 0.32
-    min_size: float = 0.012  # smallest object circumradius, m
-    max_size: float = 0.06  # largest object circumradius, m
+    y_min: float = -0.30
+    y_max: float = 0.30
+    min_size: float = 0.015  # smallest object circumradius, m
+    max_size: float = 0.05  # largest object circumradius, m
 
     def contains(self, x: float, y: float, margin: float = 0.0) -> bool:
         return (
@@ -267,7 +269,9 @@ _SPEC_KEYS = {"task", "instruction", "robot", "objects", "direction", "condition
 #: Bodies closer than this to the robot's rest line (straight, from the base) overlap it, m.
 ROBOT_CLEARANCE = 0.02
 #: Nominal body length used for the overlap check (straight rest line); the model docs the real one.
-NOMINAL_BODY_LENGTH = 0.30
+NOMINAL_BODY_LENGTH = 0.425
+#: Largest reset joint angle a spec may ask for: the default model's joint limit (25 degrees).
+MAX_RESET_JOINT = math.radians(25.0)
 MAX_INSTRUCTION_CHARS = 200
 
 
@@ -335,8 +339,8 @@ def _parse_spec(data: Any, ws: Workspace) -> SceneSpec:
         for i, q in enumerate(joints_raw):
             if isinstance(q, bool) or not isinstance(q, (int, float)) or not math.isfinite(float(q)):
                 p.add(f"robot.reset_joints[{i}]", f"must be a finite number, got {q!r}")
-            elif abs(float(q)) > math.radians(60):
-                p.add(f"robot.reset_joints[{i}]", f"{q} rad exceeds the 60 degree joint range")
+            elif abs(float(q)) > MAX_RESET_JOINT + 1e-9:
+                p.add(f"robot.reset_joints[{i}]", f"{q} rad exceeds the {math.degrees(MAX_RESET_JOINT):.0f} degree joint range")
             vals.append(float(q) if isinstance(q, (int, float)) else float("nan"))
         joints = tuple(vals)
     robot = RobotSpec(
