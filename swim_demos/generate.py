@@ -29,7 +29,9 @@ from typing import Any
 import numpy as np
 
 from swim_demos import format as fmt
-from swim_demos.writer import ConditionWriter, completed_conditions, rebuild_index, remove_partial
+from swim_demos.writer import (
+    ConditionWriter, completed_conditions, create_manifest, rebuild_index, remove_partial,
+)
 
 TASKS = ("packing", "reaching", "grasping")
 
@@ -209,14 +211,7 @@ def _open_manifest(cfg: GenerateConfig) -> dict[str, Any]:
             raise fmt.DatasetFormatError(path, f"was generated with {old}, this run asks for "
                                          f"{cfg.identity()}; use a new --out or the same settings")
         return manifest
-    root.mkdir(parents=True, exist_ok=True)
-    manifest = {"format": fmt.FORMAT_NAME, "format_version": fmt.FORMAT_VERSION,
-                "status": "generating", "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
-                "frame_encoding": "png", "image_shape": list(fmt.IMAGE_SHAPE),
-                "control_dt": 0.1, "command_units": "N m, [left drive, right drive]",
-                "generation": {"identity": cfg.identity()}}
-    fmt.write_json_atomic(path, manifest)
-    return manifest
+    return create_manifest(root, cfg.identity())
 
 
 def generate(cfg: GenerateConfig) -> dict[str, Any]:

@@ -177,3 +177,16 @@ def rebuild_index(root: str | Path, order: list[str] | None = None) -> list[dict
     text = "".join(json.dumps(e, sort_keys=True) + "\n" for e in entries)
     fmt.write_bytes_atomic(root / fmt.EPISODES, text.encode())
     return entries
+
+
+def create_manifest(root: str | Path, identity: dict[str, Any]) -> dict[str, Any]:
+    """Start a dataset directory: the manifest is written first, with the run's identity."""
+    root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    manifest = {"format": fmt.FORMAT_NAME, "format_version": fmt.FORMAT_VERSION,
+                "status": "generating", "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
+                "frame_encoding": "png", "image_shape": list(fmt.IMAGE_SHAPE),
+                "control_dt": 0.1, "command_units": "N m, [left drive, right drive]",
+                "generation": {"identity": identity}}
+    fmt.write_json_atomic(root / fmt.MANIFEST, manifest)
+    return manifest

@@ -1,0 +1,97 @@
+"""``swim-flow demos ...``: generate, stats, report. Heavy imports live inside the handlers."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+TASKS = ("packing", "reaching", "grasping")
+
+
+def register(subparsers: Any) -> None:
+    """Add the ``demos`` command group to the swim-flow CLI."""
+    p = subparsers.add_parser("demos", help="expert demonstrations and the training dataset")
+    sub = p.add_subparsers(dest="demos_command", metavar="{generate,stats,report}")
+    sub.required = True
+
+    g = sub.add_parser("generate", help="generate (or resume) a demonstration dataset")
+    g.add_argument("--out", required=True, help="dataset directory (resumes if it exists)")
+    g.add_argument("--task", action="append", choices=TASKS,
+                   help="task to generate (repeatable; default: all three)")
+    g.add_argument("--conditions", type=int, default=None,
+                   help="cap on training conditions per task (default: the paper's 18/32/148)")
+    g.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    g.add_argument("--seed", type=int, default=0, help="base seed of the experts' search")
+    g.add_argument("--per-condition", type=int, default=4, help="trajectories per condition")
+    g.add_argument("--no-progress", action="store_true", help="no progress bar")
+    g.set_defaults(func=_generate)
+
+    s = sub.add_parser("stats", help="recompute, save and print dataset statistics")
+    s.add_argument("dir")
+    s.set_defaults(func=_stats)
+
+    r = sub.add_parser("report", help="contact sheet + summary table + expert test success rate")
+    r.add_argument("dir")
+    r.add_argument("--out", default=None, help="output folder (default DIR/report)")
+    r.add_argument("--test-conditions", type=int, default=10,
+                   help="test conditions per task to measure the expert on (0 = skip)")
+    r.add_argument("--seed", type=int, default=0)
+    r.set_defaults(func=_report)
+
+
+def _generate(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from swim_demos.generate import GenerateConfig, format_summary, generate
+
+    cfg = GenerateConfig(out=args.out, tasks=tuple(args.task or TASKS), conditions=args.conditions,
+                         workers=args.workers, seed=args.seed, n_per_condition=args.per_condition,
+                         progress=not args.no_progress)
+    try:
+        run = generate(cfg)
+    except (ValueError, LookupError, RuntimeError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(format_summary(run, Path(args.out)))
+    return 0
+
+
+def _stats(args: argparse.Namespace) -> int:
+    from swim_demos import format as fmt
+    from swim_demos.stats import format_stats, stats_from_disk, write_stats
+
+    try:
+        fmt.check_manifest(__import__("pathlib").Path(args.dir))
+        stats = stats_from_disk(args.dir)
+    except (fmt.DatasetFormatError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    path = write_stats(args.dir, stats)
+    print(format_stats(stats))
+    print(f"wrote {path}")
+    return 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    from swim_demos import format as fmt
+    from swim_demos.report import make_report
+
+    try:
+        make_report(args.dir, out=args.out, test_conditions=args.test_conditions, seed=args.seed)
+    except (fmt.DatasetFormatError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Standalone entry (``python -m swim_demos.cli demos ...``) for use without swim_flow."""
+    parser = argparse.ArgumentParser(prog="swim-flow")
+    register(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,188 @@
+"""``swim-flow demos report DIR``: contact sheet, summary table, and the expert's test success.
+
+The contact sheet has one row per task: first frame, final frame, the backbone over time (table
+frame) and the commands of all trajectories of that condition overlaid, so distinctness is
+visible. The expert's success rate on *test* conditions (one planned sequence each, rolled out
+and checked again here) is the upper bound the policy is compared against.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swim_demos import format as fmt
+
+
+def expert_test_success(task: str, n: int | None, seed: int = 0, workers: int = 2) -> dict[str, Any]:
+    """Plan one sequence per test condition, roll it out without rendering, check success."""
+    from spirob.sampling import sample_conditions
+    from swim_demos.experts.base import ExpertUnavailable, get_expert
+
+    try:
+        get_expert(task)
+    except ExpertUnavailable as exc:
+        return {"task": task, "available": False, "reason": str(exc)}
+    specs = sample_conditions(task, "test", n=n)
+    jobs = [(task, s.to_dict(), seed) for s in specs]
+    t0 = time.perf_counter()
+    if workers > 1 and len(jobs) > 1:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+            results = list(pool.map(_test_one, jobs))
+    else:
+        results = [_test_one(j) for j in jobs]
+    ok = sum(r["success"] for r in results)
+    return {"task": task, "available": True, "n": len(results), "successes": ok,
+            "success_rate": ok / len(results) if results else None,
+            "seconds": time.perf_counter() - t0, "failures": [r for r in results if not r["success"]][:10]}
+
+
+def _test_one(job: tuple[str, dict[str, Any], int]) -> dict[str, Any]:
+    from spirob.scene import SceneSpec
+    from swim_demos import sim
+    from swim_demos.experts.base import ExpertPlanError, get_expert
+    from swim_demos.generate import condition_seed
+
+    task, spec_d, seed = job
+    spec = SceneSpec.from_dict(spec_d)
+    expert = get_expert(task)
+    try:
+        (cmds,) = expert.plan(spec, np.random.default_rng(condition_seed(seed, spec.condition_id)), n=1)
+    except ExpertPlanError as exc:
+        return {"condition_id": spec.condition_id, "success": False, "reason": str(exc)}
+    res = sim.rollout(spec, np.asarray(cmds))  # independent re-check of the expert's claim
+    return {"condition_id": spec.condition_id, "success": bool(res.success), "reason": res.reason}
+
+
+def _example_conditions(episodes: list[dict[str, Any]]) -> list[list[int]]:
+    """For each task, the episode numbers of its first condition."""
+    first: dict[str, str] = {}
+    groups: dict[str, list[int]] = {}
+    for i, e in enumerate(episodes):
+        first.setdefault(e["task"], e["condition_id"])
+        if e["condition_id"] == first[e["task"]]:
+            groups.setdefault(e["task"], []).append(i)
+    return [groups[t] for t in groups]
+
+
+def contact_sheet(ds: Any, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = _example_conditions(ds.episodes)
+    fig, axes = plt.subplots(len(groups), 4, figsize=(16, 4 * len(groups)), squeeze=False)
+    colours = plt.cm.viridis
+    for row, eps in zip(axes, groups):
+        e0 = ds.episodes[eps[0]]
+        ep_dir = ds.root / e0["path"]
+        first = fmt.decode_png(ep_dir / fmt.FRAMES / fmt.frame_name(0))
+        final = fmt.decode_png(ep_dir / fmt.FRAMES / fmt.FINAL_FRAME)
+        arr = ds.episode_arrays(eps[0])
+        for ax, img, title in ((row[0], first, "first frame"), (row[1], final, "final frame")):
+            ax.imshow(img)
+            if title == "first frame":
+                a = arr["anchors"][0] * np.array(img.shape[1::-1])
+                ax.plot(a[:, 0], a[:, 1], "o", ms=5, mfc="none", mec="yellow")
+            ax.set_title(f"{e0['task']} {e0['condition_id']}: {title}\n\"{e0['instruction']}\"", fontsize=9)
+            ax.axis("off")
+        bb = arr["backbone"]
+        steps = np.linspace(0, len(bb) - 1, min(len(bb), 12)).astype(int)
+        for j, t in enumerate(steps):
+            row[2].plot(bb[t, :, 0], bb[t, :, 1], color=colours(j / max(1, len(steps) - 1)), lw=1.2)
+        fb = np.load(ep_dir / "final_backbone.npy")
+        row[2].plot(fb[:, 0], fb[:, 1], "r-", lw=2, label="final")
+        row[2].set_aspect("equal")
+        row[2].set_title("backbone over time (table frame, m)", fontsize=9)
+        row[2].legend(fontsize=7)
+        for k, i in enumerate(eps):
+            c = ds.episode_arrays(i)["commands"]
+            tt = np.arange(len(c)) * 0.1
+            col = plt.cm.tab10(k)
+            row[3].plot(tt, c[:, 0], "-", color=col, label=f"ep{k} left")
+            row[3].plot(tt, c[:, 1], "--", color=col, label=f"ep{k} right")
+        dmin = ds.episodes[eps[0]].get("expert", {}).get("min_pairwise_distance")
+        row[3].set_title(f"{len(eps)} command sequences (solid left, dashed right)\n"
+                         f"min pairwise distance {dmin:.4f} N m" if dmin is not None else "commands", fontsize=9)
+        row[3].set_xlabel("s")
+        row[3].set_ylabel("torque (N m)")
+        row[3].legend(fontsize=6, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path
+
+
+def summary_table(ds: Any, manifest: dict[str, Any], tests: list[dict[str, Any]]) -> str:
+    """Markdown table: per task conditions, trajectories, lengths, distinctness, acceptance, test rate."""
+    from swim_demos.writer import completed_conditions
+
+    done = completed_conditions(ds.root)
+    by_task: dict[str, dict[str, Any]] = {}
+    for meta in done.values():
+        t = by_task.setdefault(meta["task"], {"conds": 0, "failed": 0, "dmin": [], "roll": 0, "acc": 0})
+        t["conds"] += 1
+        t["failed"] += meta["status"] != "ok"
+        if meta["status"] == "ok":
+            t["dmin"].append(meta["min_pairwise_distance"])
+        t["roll"] += meta["search"].get("rollouts", 0)
+        t["acc"] += meta["search"].get("accepted", 0)
+    lens: dict[str, list[int]] = {}
+    for e in ds.episodes:
+        lens.setdefault(e["task"], []).append(e["length"])
+    test_by = {r["task"]: r for r in tests}
+    lines = ["| task | train cond. | failed | traj. | steps (mean) | min pairwise dist. (N m, worst) "
+             "| expert acceptance | expert test success |",
+             "|---|---|---|---|---|---|---|---|"]
+    for task in sorted(by_task):
+        t = by_task[task]
+        r = test_by.get(task)
+        test = (f"{r['successes']}/{r['n']} ({100 * r['success_rate']:.0f}%)" if r and r.get("available")
+                and r["n"] else "not measured")
+        acc = f"{100 * t['acc'] / t['roll']:.0f}% of {t['roll']}" if t["roll"] else "-"
+        L = lens.get(task, [0])
+        lines.append(f"| {task} | {t['conds']} | {t['failed']} | {len(L)} | {np.mean(L):.1f} | "
+                     f"{min(t['dmin']) if t['dmin'] else float('nan'):.4f} | {acc} | {test} |")
+    size = sum(p.stat().st_size for p in ds.root.rglob("*") if p.is_file())
+    lines.append("")
+    lines.append(f"{len(ds.episodes)} episodes, {len(ds)} samples, {size / 2**20:.1f} MiB, "
+                 f"fingerprint {ds.fingerprint}, status {manifest.get('status')}")
+    if manifest.get("runs"):
+        wall = sum(r["wall_seconds"] for r in manifest["runs"])
+        lines.append(f"generation wall time (all runs): {wall / 60:.1f} min")
+    return "\n".join(lines)
+
+
+def make_report(root: str | Path, out: str | Path | None = None, test_conditions: int | None = 10,
+                seed: int = 0, workers: int = 2) -> dict[str, Any]:
+    """Write ``contact_sheet.png`` and ``summary.md`` under ``out`` and print the table."""
+    from swim_demos.dataset import DemoDataset
+
+    root = Path(root)
+    ds = DemoDataset(root)
+    manifest = fmt.check_manifest(root)
+    out = Path(out) if out else root / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    sheet = contact_sheet(ds, out / "contact_sheet.png")
+    tests: list[dict[str, Any]] = []
+    if test_conditions != 0:
+        for task in sorted({e["task"] for e in ds.episodes}):
+            r = expert_test_success(task, test_conditions, seed=seed, workers=workers)
+            tests.append(r)
+            if r.get("available"):
+                print(f"expert test success {task}: {r['successes']}/{r['n']} "
+                      f"({100 * r['success_rate']:.0f}%) in {r['seconds']:.1f} s")
+    table = summary_table(ds, manifest, tests)
+    (out / "summary.md").write_text("# Demonstration dataset report\n\n" + table + "\n\n"
+                                    "![contact sheet](contact_sheet.png)\n")
+    (out / "expert_test.json").write_text(json.dumps(tests, indent=1))
+    print(table)
+    print(f"wrote {sheet} and {out / 'summary.md'}")
+    return {"contact_sheet": str(sheet), "tests": tests, "table": table}
