@@ -96,11 +96,13 @@ def contact_sheet(ds: Any, path: Path) -> Path:
         bb = arr["backbone"]
         steps = np.linspace(0, len(bb) - 1, min(len(bb), 12)).astype(int)
         for j, t in enumerate(steps):
-            row[2].plot(bb[t, :, 0], bb[t, :, 1], color=colours(j / max(1, len(steps) - 1)), lw=1.2)
+            row[2].plot(-bb[t, :, 1], bb[t, :, 0], color=colours(j / max(1, len(steps) - 1)), lw=1.2)
         fb = np.load(ep_dir / "final_backbone.npy")
-        row[2].plot(fb[:, 0], fb[:, 1], "r-", lw=2, label="final")
+        row[2].plot(-fb[:, 1], fb[:, 0], "r-", lw=2, label="final")
         row[2].set_aspect("equal")
-        row[2].set_title("backbone over time (table frame, m)", fontsize=9)
+        row[2].set_title("backbone over time, dark to light (as the camera sees it)", fontsize=9)
+        row[2].set_xlabel("-y (m)")
+        row[2].set_ylabel("x (m)")
         row[2].legend(fontsize=7)
         for k, i in enumerate(eps):
             c = ds.episode_arrays(i)["commands"]

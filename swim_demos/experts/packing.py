@@ -27,8 +27,8 @@ from swim_demos.experts.base import ExpertPlanError, SearchStats, min_distance, 
 class PackingRanges:
     """Sampling ranges (fractions of the torque range / steps of 0.1 s)."""
 
-    peak: tuple[float, float] = (0.45, 1.0)
-    ramp_steps: tuple[int, int] = (3, 25)
+    peak: tuple[float, float] = (0.3, 1.0)
+    ramp_steps: tuple[int, int] = (3, 30)
     gamma: tuple[float, float] = (0.5, 2.0)
     hold_steps: tuple[int, int] = (8, 20)
     co_contraction: tuple[float, float] = (0.0, 0.15)
