@@ -42,9 +42,9 @@ class DemoDataset:
         self.horizon = horizon
         self.manifest = fmt.check_manifest(self.root)
         index_path = self.root / fmt.EPISODES
-        self.stats = self._normalisation_stats(load_stats(self.root))
-        index_bytes = index_path.read_bytes() if index_path.exists() else b""
         episodes = [e for _, e in fmt.iter_jsonl(index_path)]
+        index_bytes = index_path.read_bytes()
+        self.stats = self._normalisation_stats(load_stats(self.root))
         if tasks is not None:
             episodes = [e for e in episodes if e.get("task") in set(tasks)]
         if not episodes:

@@ -150,7 +150,9 @@ def run_condition(job: Job) -> dict[str, Any]:
                 "success": bool(result.success), "success_metrics": _plain(result.metrics),
                 "final_tendons": np.asarray(obs.tendons, float).tolist(),
                 "final_anchors": np.asarray(obs.anchors, float).tolist(),
-                "expert": {"min_pairwise_distance": dmin, "search": search},
+                # no timings here: the index is fingerprinted and must be reproducible
+                "expert": {"min_pairwise_distance": dmin,
+                           "search": {k: v for k, v in search.items() if k != "seconds"}},
             })
         summary["replay_seconds"] = time.perf_counter() - t1
         summary["sim_render_seconds"] = render_s
@@ -216,7 +218,11 @@ def _open_manifest(cfg: GenerateConfig) -> dict[str, Any]:
 
 def generate(cfg: GenerateConfig) -> dict[str, Any]:
     """Run (or resume) a generation; returns the summary that is also stored in the manifest."""
+    from swim_demos.experts.base import get_expert
+
     cfg.validate()
+    for task in cfg.tasks:  # fail before any work if a task has no expert (ExpertUnavailable)
+        get_expert(task)
     root = Path(cfg.out)
     manifest = _open_manifest(cfg)
     removed = remove_partial(root)

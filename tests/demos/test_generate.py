@@ -1,0 +1,169 @@
+"""End-to-end generation on the real SpiRob world: success, distinctness, alignment, determinism,
+resume after a real kill. Each generation is a few conditions (seconds)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from swim_demos import format as fmt
+from swim_demos.dataset import DemoDataset
+from swim_demos.experts.base import ExpertUnavailable, get_expert, min_distance, min_pairwise_distance
+from swim_demos.generate import GenerateConfig, generate
+from swim_demos.writer import completed_conditions
+
+N_COND = 2
+
+
+def _available(task: str) -> bool:
+    try:
+        get_expert(task)
+        return True
+    except ExpertUnavailable:
+        return False
+
+
+TASKS = [pytest.param(t, marks=pytest.mark.skipif(not _available(t), reason=f"no {t} expert yet"))
+         for t in ("packing", "reaching", "grasping")]
+
+
+@pytest.fixture(scope="module")
+def packing_ds(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("demos") / "packing"
+    generate(GenerateConfig(out=str(out), tasks=("packing",), conditions=3, workers=2, seed=7, progress=False))
+    return out
+
+
+def _check_task_dataset(root: Path, task: str, n_cond: int) -> None:
+    from spirob.scene import SceneSpec
+    from swim_demos import sim
+
+    ds = DemoDataset(root)
+    conds = completed_conditions(root)
+    assert len(conds) == n_cond and all(m["status"] == "ok" for m in conds.values())
+    assert len(ds.episodes) == 4 * n_cond
+    env = sim.physics_env()
+    tmin, tmax = sim.torque_range()
+    for cid, meta in conds.items():
+        spec = SceneSpec.from_dict(meta["spec"])
+        eps = [i for i, e in enumerate(ds.episodes) if e["condition_id"] == cid]
+        assert len(eps) == 4
+        cmds = [ds.episode_arrays(i)["commands"] for i in eps]
+        # 4 distinct command sequences, as the expert contract demands
+        assert min_pairwise_distance(cmds) >= min_distance(tmax, tmin)
+        for i, c in zip(eps, cmds):
+            assert ds.episodes[i]["success"] is True
+            # independent re-check: replay the stored commands without rendering
+            res = sim.rollout(spec, c, env)
+            assert res.success, f"{cid} ep{ds.episodes[i]['index_in_condition']}: {res.reason}"
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_end_to_end_all_episodes_succeed(task: str, packing_ds: Path, tmp_path: Path) -> None:
+    root = packing_ds if task == "packing" else tmp_path / task
+    if task != "packing":
+        generate(GenerateConfig(out=str(root), tasks=(task,), conditions=N_COND, workers=2, progress=False))
+    _check_task_dataset(root, task, 3 if task == "packing" else N_COND)
+
+
+def test_sample_alignment_matches_the_world(packing_ds: Path) -> None:
+    """The frame/tendons/anchors of step t are the state before command t; anchors are on the body."""
+    from spirob.scene import SceneSpec
+    from swim_demos import sim
+
+    ds = DemoDataset(packing_ds)
+    e = ds.episodes[1]
+    spec = SceneSpec.from_dict(json.loads((packing_ds / e["path"]).parent.joinpath("condition.json").read_text())["spec"])
+    env = sim.make_env(render=True)
+    obs = sim.reset(env, spec)
+    cmds = ds.episode_arrays(1)["commands"]
+    start = e["length"] * 0 + ds._starts[1]
+    for t in range(e["length"]):
+        s = ds[start + t]
+        np.testing.assert_allclose(s["anchors"], obs.anchors, atol=1e-5)
+        np.testing.assert_allclose(s["tendons"], obs.tendons, atol=1e-6)
+        np.testing.assert_array_equal(s["actions"][0], cmds[t])
+        n_valid = min(ds.horizon, e["length"] - t)
+        np.testing.assert_array_equal(s["actions"][:n_valid], cmds[t:t + n_valid])
+        assert not s["action_mask"][n_valid:].any()
+        if t in (0, e["length"] // 2, e["length"] - 1):
+            assert np.abs(s["image"].astype(int) - obs.image.astype(int)).max() <= 2
+            # the proximal anchors (wide units) land on bright robot pixels, not the grey table
+            table = np.median(s["image"].reshape(-1, 3).astype(float).mean(axis=1))
+            for a in s["anchors"][:2]:
+                u, v = (a * 256).astype(int)
+                patch = s["image"][max(v - 1, 0):v + 2, max(u - 1, 0):u + 2].astype(float).mean(axis=2)
+                assert patch.max() > table + 40, f"anchor {a} at step {t} is not on the body"
+        obs = sim.step(env, cmds[t])
+    env.close()
+
+
+def test_deterministic_for_a_seed_regardless_of_workers(packing_ds: Path, tmp_path: Path) -> None:
+    again = tmp_path / "again"
+    generate(GenerateConfig(out=str(again), tasks=("packing",), conditions=3, workers=1, seed=7, progress=False))
+    assert DemoDataset(again).fingerprint == DemoDataset(packing_ds).fingerprint
+    assert (again / fmt.EPISODES).read_text() == (packing_ds / fmt.EPISODES).read_text()
+    other = tmp_path / "other"
+    generate(GenerateConfig(out=str(other), tasks=("packing",), conditions=1, workers=1, seed=8, progress=False))
+    a = DemoDataset(other).episode_arrays(0)["commands"]
+    b = DemoDataset(packing_ds).episode_arrays(0)["commands"]
+    assert a.shape != b.shape or not np.array_equal(a, b)
+
+
+def test_resume_after_kill_loses_and_duplicates_nothing(packing_ds: Path, tmp_path: Path) -> None:
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "swim_demos.cli", "demos", "generate", "--out", str(out),
+           "--task", "packing", "--conditions", "3", "--workers", "2", "--seed", "7", "--no-progress"]
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.time() + 120
+    try:
+        while time.time() < deadline and proc.poll() is None:
+            cdir = out / fmt.CONDITIONS
+            if cdir.is_dir() and any(not p.name.startswith(".") for p in cdir.iterdir()):
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None, f"generation ended before it could be killed: {proc.stderr.read()}"
+        os.killpg(proc.pid, signal.SIGKILL)  # the whole group: parent and its workers
+    finally:
+        proc.wait(timeout=30)
+    done_before = completed_conditions(out)
+    assert 1 <= len(done_before) < 3
+    assert not (out / fmt.EPISODES).exists()  # the index is only written at the end
+    with pytest.raises(fmt.DatasetFormatError, match="episodes.jsonl"):
+        DemoDataset(out)
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
+    assert r.returncode == 0, r.stderr
+    ds = DemoDataset(out)
+    ids = [e["episode_id"] for e in ds.episodes]
+    assert len(ids) == len(set(ids)) == 12
+    assert ds.fingerprint == DemoDataset(packing_ds).fingerprint
+    assert not list((out / fmt.CONDITIONS).glob(".tmp-*"))
+    manifest = json.loads((out / fmt.MANIFEST).read_text())
+    assert manifest["status"] == "complete" and manifest["n_episodes"] == 12
+
+
+def test_resume_with_other_settings_is_refused(packing_ds: Path) -> None:
+    with pytest.raises(fmt.DatasetFormatError, match="manifest.json"):
+        generate(GenerateConfig(out=str(packing_ds), tasks=("packing",), conditions=3, seed=99, progress=False))
+
+
+def test_cli_stats_and_report(packing_ds: Path, tmp_path: Path) -> None:
+    from swim_demos.cli import main
+
+    assert main(["demos", "stats", str(packing_ds)]) == 0
+    stats = json.loads((packing_ds / fmt.STATS).read_text())
+    assert stats["episodes_per_task"] == {"packing": 12}
+    rep = tmp_path / "rep"
+    assert main(["demos", "report", str(packing_ds), "--out", str(rep), "--test-conditions", "2"]) == 0
+    assert (rep / "contact_sheet.png").stat().st_size > 10_000
+    tests = json.loads((rep / "expert_test.json").read_text())
+    assert tests[0]["task"] == "packing" and tests[0]["n"] == 2
+    assert main(["demos", "stats", str(tmp_path / "nope")]) == 2
