@@ -263,12 +263,23 @@ class SpiRobEnv:
             self._projector = Projector.from_mujoco(self.model, self.data, "top", 1.0)
         return self._projector
 
-    def project(self, points_xy: np.ndarray) -> np.ndarray:
-        """Table points (N, 2) -> normalised image coords (N, 2) of the rendered frame."""
-        return self.projector.project(points_xy, z=self.params.table_clearance)
+    def project(self, points_xy: np.ndarray, z: float | np.ndarray = 0.0) -> np.ndarray:
+        """Table points (N, 2) at height z -> normalised image coords (N, 2) of the rendered frame."""
+        return self.projector.project(points_xy, z=z)
 
-    def unproject(self, uv: np.ndarray) -> np.ndarray:
-        return self.projector.unproject(uv, z=self.params.table_clearance)
+    def unproject(self, uv: np.ndarray, z: float = 0.0) -> np.ndarray:
+        """Normalised image coords (N, 2) -> table points (N, 2) on the plane at height z."""
+        return self.projector.unproject(uv, z=z)
+
+    def anchor_heights(self) -> np.ndarray:
+        """(4,) z of the body's top surface at the anchors: what the camera sees there."""
+        s = np.asarray(ANCHOR_FRACTIONS) * self._arc[-1]
+        idx = np.clip(np.searchsorted(self._arc, s, side="right") - 1, 0, self.params.n_links - 1)
+        return self.params.table_clearance + self.params.link_thicknesses()[idx]
+
+    def marker_height(self) -> float:
+        """z at which ``render(markers=...)`` draws its discs (just above the whole body)."""
+        return self.params.table_clearance + float(self.params.link_thicknesses().max()) + 0.001
 
     def render(self, markers: np.ndarray | None = None, marker_rgba=(1.0, 0.0, 1.0, 1.0),
                marker_radius: float = 0.004) -> np.ndarray:
@@ -288,7 +299,7 @@ class SpiRobEnv:
         r = self._renderer
         r.update_scene(self.data, camera="top")
         if markers is not None:
-            z = self.params.table_clearance + float(self.params.link_thicknesses().max()) + 0.002
+            z = self.marker_height()
             for x, y in np.asarray(markers, dtype=float).reshape(-1, 2):
                 scn = r.scene
                 if scn.ngeom >= scn.maxgeom:
@@ -313,7 +324,7 @@ class SpiRobEnv:
         return Observation(
             image=self.render() if self.render_enabled else None,
             tendon_lengths=self.tendon_lengths(),
-            anchors=self.project(self.anchor_points()).astype(np.float32),
+            anchors=self.project(self.anchor_points(), z=self.anchor_heights()).astype(np.float32),
             backbone=self.backbone(),
             time=self.time,
             step=self.step_count,

@@ -93,7 +93,7 @@ class Workspace:
     y_min: float = -0.30
     y_max: float = 0.30
     min_size: float = 0.015  # smallest object circumradius, m
-    max_size: float = 0.05  # largest object circumradius, m
+    max_size: float = 0.035  # largest object circumradius, m (wraps >= ~270 deg need R <~ 0.03)
 
     def contains(self, x: float, y: float, margin: float = 0.0) -> bool:
         return (
