@@ -9,16 +9,19 @@ that shares a layout shares a compiled model. Compiled models are cached by the 
 from __future__ import annotations
 
 import hashlib
+import os
 from collections import OrderedDict
 from dataclasses import dataclass
 
-import mujoco
-import numpy as np
+os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; must precede the mujoco import
 
-from spirob.camera import RenderStyle, camera_xml
-from spirob.model import RobotLook, SpiRobParams, robot_xml
-from spirob.objects import ObjectGeoms, object_xml
-from spirob.scene import SceneSpec
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+
+from spirob.camera import RenderStyle, camera_xml  # noqa: E402
+from spirob.model import RobotLook, SpiRobParams, robot_xml  # noqa: E402
+from spirob.objects import ObjectGeoms, object_xml  # noqa: E402
+from spirob.scene import SceneSpec  # noqa: E402
 
 CACHE_SIZE = 64
 IND = "  "
@@ -65,7 +68,7 @@ def scene_xml(
         f'{IND}<compiler angle="radian" autolimits="true"/>',
         f'{IND}<option timestep="{p.timestep:.6g}" gravity="0 0 0" integrator="{p.integrator}" cone="pyramidal"/>',
         f'{IND}<visual>',
-        f'{IND * 2}<global offwidth="1024" offheight="1024"/>',
+        f'{IND * 2}<global offwidth="256" offheight="256"/>',
         f'{IND * 2}<quality shadowsize="0" offsamples="0"/>',
         f'{IND * 2}<headlight ambient="{_rgb(st.ambient)}" diffuse="{_rgb(st.headlight)}" specular="0 0 0"/>',
         f'{IND * 2}<rgba haze="{_rgb(st.background_rgb)} 1"/>',
@@ -83,7 +86,7 @@ def scene_xml(
     )
     lines.append(f'{IND * 2}{camera_xml(cam)}')
     lines.append(
-        f'{IND * 2}<geom name="table" type="plane" size="{table_half:.6g} {table_half:.6g} 0.01" '
+        f'{IND * 2}<geom name="table" type="plane" size="{table_half:.6g} {table_half:.6g} {table_half:.6g}" '
         f'pos="{cam.centre_x:.6g} {cam.centre_y:.6g} 0" material="table" contype="0" conaffinity="0" group="1"/>'
     )
     lines += [IND * 2 + w for w in r_world + o_world]

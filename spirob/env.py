@@ -290,14 +290,19 @@ class SpiRobEnv:
         if self._renderer is None or self._renderer_key != self._built.key:
             if self._renderer is not None:
                 self._renderer.close()
+            # the offscreen buffer is cleared whole every frame: size it to the image, not larger
+            self.model.vis.global_.offwidth = self.image_size
+            self.model.vis.global_.offheight = self.image_size
             self._renderer = mujoco.Renderer(self.model, self.image_size, self.image_size)
+            self._scene_option = mujoco.MjvOption()
+            self._scene_option.flags[mujoco.mjtVisFlag.mjVIS_TENDON] = self.style.robot.show_tendons
             flags = self._renderer.scene.flags
             flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
             flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
             flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = False
             self._renderer_key = self._built.key
         r = self._renderer
-        r.update_scene(self.data, camera="top")
+        r.update_scene(self.data, camera="top", scene_option=self._scene_option)
         if markers is not None:
             z = self.marker_height()
             for x, y in np.asarray(markers, dtype=float).reshape(-1, 2):

@@ -56,7 +56,8 @@ class SpiRobParams:
     table_clearance: float = 0.001  # gap between the table and the body's underside, m
     # --- tendon routing ---
     site_offset_ratio: float = 0.85  # tendon lateral offset / unit half-width (moment arm)
-    site_axial_ratio: float = 0.12  # site distance from each unit end / unit length
+    site_axial_ratio: float = 0.12  # site distance from each unit end / unit length (2 sites/unit)
+    sites_per_link: int = 1  # 1: one tendon hole mid-unit (fast); 2: entry+exit, as the reference
     tendon_frictionloss: float = 0.02  # N, dry friction of each tendon in its channels
     tendon_damping: float = 0.0  # N s/m along each tendon
     tendon_width: float = 0.0008  # m, rendering only
@@ -171,6 +172,8 @@ class SpiRobParams:
             raise ParamsError("SpiRobParams.spiral_b: taper b*dtheta must be < 1 rad")
         if not 0 < self.site_offset_ratio <= 1:
             raise ParamsError(f"SpiRobParams.site_offset_ratio: must be in (0, 1], got {self.site_offset_ratio}")
+        if self.sites_per_link not in (1, 2):
+            raise ParamsError(f"SpiRobParams.sites_per_link: must be 1 or 2, got {self.sites_per_link!r}")
         if not 0 <= self.site_axial_ratio < 0.5:
             raise ParamsError(f"SpiRobParams.site_axial_ratio: must be in [0, 0.5), got {self.site_axial_ratio}")
         if not self.gap_ratio < 0.5:
@@ -231,7 +234,7 @@ class RobotLook:
     tip_rgba: tuple[float, float, float, float] = (0.93, 0.93, 0.90, 1.0)
     tendon_rgba: tuple[float, float, float, float] = (0.2, 0.2, 0.2, 1.0)
     mount_rgba: tuple[float, float, float, float] = (0.25, 0.25, 0.28, 1.0)
-    show_tendons: bool = True
+    show_tendons: bool = False  # they run inside the units on the real robot; off is also faster
 
 
 ROBOT_CONTYPE = 1  # robot units: bit 0
@@ -301,6 +304,10 @@ def robot_xml(
         zs = z0 + T[i] / 2
         size = _f(max(0.15 * W[i], 0.0005))
         for side, sgn in (("L", 1.0), ("R", -1.0)):
+            if p.sites_per_link == 1:
+                dm = (d + d_end) / 2
+                world.append(f'{inner}<site name="s{side}{i}a" pos="{_v(L[i] / 2, sgn * dm, zs)}" size="{size}" group="4"/>')
+                continue
             world.append(f'{inner}<site name="s{side}{i}a" pos="{_v(e, sgn * d, zs)}" size="{size}" group="4"/>')
             dd = d + (d_end - d) * (L[i] - e) / L[i]
             world.append(f'{inner}<site name="s{side}{i}b" pos="{_v(L[i] - e, sgn * dd, zs)}" size="{size}" group="4"/>')
@@ -319,7 +326,8 @@ def robot_xml(
         )
         for i in range(n):
             tendons.append(f'{indent}<site site="s{side}{i}a"/>')
-            tendons.append(f'{indent}<site site="s{side}{i}b"/>')
+            if p.sites_per_link == 2:
+                tendons.append(f'{indent}<site site="s{side}{i}b"/>')
         tendons.append("</spatial>")
     gear = -1.0 / p.spool_radius  # negative: positive torque shortens (pulls) the tendon
     for name in ("left", "right"):
