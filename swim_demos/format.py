@@ -54,7 +54,7 @@ STEP_ARRAYS: dict[str, tuple[str, tuple[int | None, ...]]] = {
 }
 IMAGE_SHAPE = (256, 256, 3)
 N_ANCHORS = 4
-PNG_COMPRESSION = 3  # measured: level 3 = 3 ms encode, 0.7 ms decode, ~70% of level-1 size
+PNG_COMPRESSION = 1  # measured on real frames: same size as level 3 (~2.5 KiB), 1.3 ms encode, 0.3 ms decode
 
 
 class DatasetFormatError(RuntimeError):

@@ -224,6 +224,28 @@ def generate(cfg: GenerateConfig) -> dict[str, Any]:
     for task in cfg.tasks:  # fail before any work if a task has no expert (ExpertUnavailable)
         get_expert(task)
     root = Path(cfg.out)
+    root.mkdir(parents=True, exist_ok=True)
+    lock = _lock(root)
+    try:
+        return _generate_locked(cfg, root)
+    finally:
+        lock.close()
+
+
+def _lock(root: Path) -> Any:
+    """An exclusive lock on DIR/.lock: two generations into one folder would clobber each other."""
+    import fcntl
+
+    fh = open(root / ".lock", "w")
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        fh.close()
+        raise RuntimeError(f"{root / '.lock'}: another generation is writing into {root}") from None
+    return fh
+
+
+def _generate_locked(cfg: GenerateConfig, root: Path) -> dict[str, Any]:
     manifest = _open_manifest(cfg)
     removed = remove_partial(root)
     jobs = plan_jobs(cfg)
@@ -244,13 +266,17 @@ def generate(cfg: GenerateConfig) -> dict[str, Any]:
         with ProcessPoolExecutor(max_workers=min(cfg.workers, len(todo)), mp_context=ctx,
                                  initializer=_worker_init) as pool:
             pending = {pool.submit(run_condition, j) for j in todo}
-            while pending:
-                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in finished:
-                    s = fut.result()  # a bug in a worker aborts the run; completed work stays
-                    summaries.append(s)
-                    bar.update(1)
-                    bar.set_postfix_str(f"{s['task']} {s['status']}")
+            try:
+                while pending:
+                    finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                    for fut in finished:
+                        s = fut.result()  # a bug in a worker aborts the run; completed work stays
+                        summaries.append(s)
+                        bar.update(1)
+                        bar.set_postfix_str(f"{s['task']} {s['status']}")
+            except BaseException:
+                pool.shutdown(wait=True, cancel_futures=True)
+                raise
         bar.close()
     wall = time.perf_counter() - t_start
     return finalize(root, jobs, manifest, summaries, wall)

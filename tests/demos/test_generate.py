@@ -167,3 +167,53 @@ def test_cli_stats_and_report(packing_ds: Path, tmp_path: Path) -> None:
     tests = json.loads((rep / "expert_test.json").read_text())
     assert tests[0]["task"] == "packing" and tests[0]["n"] == 2
     assert main(["demos", "stats", str(tmp_path / "nope")]) == 2
+
+
+def test_torch_dataloader_batches_samples(packing_ds: Path) -> None:
+    torch = pytest.importorskip("torch")
+    torch.set_num_threads(1)
+    ds = DemoDataset(packing_ds, horizon=15)
+    loader = torch.utils.data.DataLoader(ds, batch_size=4, shuffle=True, num_workers=1,
+                                         generator=torch.Generator().manual_seed(0))
+    batch = next(iter(loader))
+    assert batch["image"].shape == (4, 256, 256, 3) and batch["image"].dtype == torch.uint8
+    assert batch["actions"].shape == (4, 15, 2) and batch["action_mask"].dtype == torch.bool
+    assert batch["anchors"].shape == (4, 4, 2) and len(batch["instruction"]) == 4
+
+
+def test_failed_search_is_recorded_not_retried(tmp_path: Path) -> None:
+    """An expert that cannot succeed yields a 'failed' condition with no episodes, and a resume
+    does not redo it (the search is deterministic)."""
+    from swim_demos.experts.base import register_expert
+    from swim_demos.experts.packing import PackingExpert, PackingRanges
+    from swim_demos.generate import Job, finalize, plan_jobs, run_condition
+    from swim_demos.writer import create_manifest
+
+    weak = PackingRanges(peak=(0.01, 0.02), batch=3, max_rollouts=3)  # far too weak to curl
+    register_expert("packing", lambda: PackingExpert(weak))
+    try:
+        cfg = GenerateConfig(out=str(tmp_path), tasks=("packing",), conditions=1, progress=False)
+        manifest = create_manifest(tmp_path, cfg.identity())
+        (job,) = plan_jobs(cfg)
+        summary = run_condition(job)
+    finally:
+        from swim_demos.experts import base
+
+        base._FACTORIES.clear()
+    assert summary["status"] == "failed" and "not 4" in summary["error"]
+    meta = completed_conditions(tmp_path)[job.spec["condition_id"]]
+    assert meta["status"] == "failed" and meta["episodes"] == [] and meta["search"]["accepted"] == 0
+    assert isinstance(job, Job)
+    run = finalize(tmp_path, [job], manifest, [summary], 0.0)
+    assert run["per_task"]["packing"]["failed"] == 1
+
+
+def test_second_generation_into_same_folder_is_refused(tmp_path: Path) -> None:
+    from swim_demos.generate import _lock
+
+    held = _lock(tmp_path)
+    try:
+        with pytest.raises(RuntimeError, match="another generation"):
+            generate(GenerateConfig(out=str(tmp_path), tasks=("packing",), conditions=1, progress=False))
+    finally:
+        held.close()
