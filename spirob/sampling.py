@@ -110,34 +110,45 @@ class PackingRegion:
 
 @dataclass(frozen=True)
 class GraspRegion:
-    """Grasp targets beside the distal half of the body, where its tip-first curl wraps them.
+    """Grasp targets where the tip-first curl closes around them (polar about the base).
 
-    ``x_frac`` is the target centre's position along the rest line as a fraction of the body
-    length L; the centre sits ``size + gap`` to either side (the left tendon curls to +y, the
-    right one to -y), ``gap`` measured from the footprint's circumcircle to the rest line, so
-    the straight body (half-width ~ 6..9 mm there) clears it by >= ~1.2 cm at reset. Sizes are
-    circumradii small enough that ~300 deg of wrap fits in the distal half (0.21 m) whose joints
-    (25 deg limit on 5..15 mm links) can bend to radii of 1..3.5 cm.
+    A one-tendon curl rolls the body up from the tip; the centre of its innermost loop (the
+    "eye") travels from about (0.27, 0.14) m at 10 % torque to (0.13, 0.13) m at 30 %. A target
+    wraps when the eye passes over it while the loop is still larger than the target. Simulated
+    torque ramps on the default model (docs/tasks.md) wrap a 16..24 mm cylinder past the grasp
+    threshold at range 0.24..0.31 m and bearing 8..33 deg, on either side (left tendon for +y,
+    right for -y). Sizes are circumradii: larger targets do not fit in the 25-degree-limited
+    distal loops (a 30 mm cylinder never got past ~215 deg).
     """
 
-    x_frac: tuple[float, float] = (0.45, 0.75)
-    gap: tuple[float, float] = (0.022, 0.040)
-    size: tuple[float, float] = (0.018, 0.030)
+    range_frac: tuple[float, float] = (0.58, 0.74)
+    bearing_deg: tuple[float, float] = (10.0, 32.0)
+    size: tuple[float, float] = (0.015, 0.024)
 
 
 @dataclass(frozen=True)
 class ReachRegion:
     """Reach targets farther out: polar about the base (range as a fraction of L, bearing).
 
-    The distal quarter sweeps this band when one tendon curls the body by 40..200 deg and the
-    other tendon stiffens or retracts it: range 0.35..0.85 L, bearing 25..110 deg off the rest
-    line to either side. Targets near the rest line are excluded (the straight body would already
-    touch them); the sampler also rejects any target the straight body already reaches.
+    Held one-tendon curls at 1..100 % torque on the default model bring the distal quarter to
+    within the reaching threshold of targets at range 0.15..0.34 m whose bearing off the rest
+    line is at most ~65 deg near the base and ~40 deg far out (the tip's curl path runs from
+    (0.30 m, 32 deg) at 10 % torque to (0.13 m, 57 deg) at 50 %). The allowed bearing therefore
+    shrinks linearly from ``bearing_deg[1]`` at the near range to ``bearing_far_deg`` at the far
+    range. Targets closer than 25 deg to the rest line are excluded (the straight body would
+    almost touch them); the sampler also rejects any target the straight body already reaches.
     """
 
-    range_frac: tuple[float, float] = (0.35, 0.85)
-    bearing_deg: tuple[float, float] = (25.0, 110.0)
+    range_frac: tuple[float, float] = (0.36, 0.80)
+    bearing_deg: tuple[float, float] = (25.0, 65.0)
+    bearing_far_deg: float = 40.0
     size: tuple[float, float] = (0.018, 0.034)
+
+    def max_bearing(self, range_frac: float) -> float:
+        """Largest bearing (deg) sampled at a range (fraction of L)."""
+        lo, hi = self.range_frac
+        t = min(max((range_frac - lo) / (hi - lo), 0.0), 1.0)
+        return self.bearing_deg[1] + t * (self.bearing_far_deg - self.bearing_deg[1])
 
 
 PACKING_REGION = PackingRegion()
@@ -264,14 +275,12 @@ def _random_object(
 def _target_xy(task: Task, rng: np.random.Generator) -> tuple[float, float, float]:
     side = 1.0 if rng.random() < 0.5 else -1.0
     length = body_length()
-    if task is Task.GRASPING:
-        reg = GRASP_REGION
-        size = rng.uniform(*reg.size)
-        return length * rng.uniform(*reg.x_frac), side * (size + rng.uniform(*reg.gap)), size
-    reg = REACH_REGION
+    reg = GRASP_REGION if task is Task.GRASPING else REACH_REGION
     size = rng.uniform(*reg.size)
-    rho = length * rng.uniform(*reg.range_frac)
-    bearing = math.radians(rng.uniform(*reg.bearing_deg))
+    rho_frac = rng.uniform(*reg.range_frac)
+    rho = length * rho_frac
+    top = reg.max_bearing(rho_frac) if isinstance(reg, ReachRegion) else reg.bearing_deg[1]
+    bearing = math.radians(rng.uniform(reg.bearing_deg[0], top))
     return rho * math.cos(bearing), side * rho * math.sin(bearing), size
 
 
@@ -379,7 +388,10 @@ def sample_conditions(
     except ValueError:
         raise ValueError(f"task: unknown value {task!r} (expected one of: {', '.join(t.value for t in Task)})") from None
     _check_split(split)
-    phrasing = Phrasing(phrasing)
+    try:
+        phrasing = Phrasing(phrasing)
+    except ValueError:
+        raise ValueError(f"phrasing: unknown value {phrasing!r} (expected 'train' or 'heldout')") from None
     if n is None:
         n = default_count(task, split)
     if not isinstance(n, int) or n < 0:

@@ -44,13 +44,20 @@ REACH_DISTAL_FRACTION = 0.25
 #: clearly visible approach) while tolerating open-loop playback error.
 REACH_MAX_GAP = 0.015
 #: Grasping: a body point "hugs" the target when its surface gap to the outline is at most this.
-#: 12 mm admits the chords the body spans between the tips of a star or the corners of a prism.
-GRASP_HUG_GAP = 0.012
+#: Measured to the outline's convex hull (a wrapped body bridges a star's valleys and a prism's
+#: faces); 8 mm tolerates the links' polygonal chords and soft-contact slack while keeping the
+#: stretch of a merely tangent approach short: a straight link tangent to a 25 mm cylinder
+#: already hugs it over ~30-40 deg, which the wrap angle below includes.
+GRASP_HUG_GAP = 0.008
 #: Grasping: minimum winding angle of the longest contiguous hugging stretch about the target
-#: centre. 300 deg leaves an opening of 60 deg, whose chord (= the wrap radius) is narrower than
-#: a round target's diameter, so the wrapped body cages it in the plane; 270 deg (chord 1.41 r)
-#: would not. A straight body passing beside a target hugs it over well under 120 deg.
-GRASP_MIN_WRAP_DEG = 300.0
+#: centre. Caging argument: a wrap of radius r = R + w (R target radius, w body half-width,
+#: w/R ~ 0.2..0.3 here) with opening angle a has an opening chord 2 r sin(a/2) narrower than the
+#: target's diameter 2R when a < ~105 deg, i.e. a true wrap past ~255 deg holds a round target in
+#: the plane. The measured angle also counts the tangent approach that hugs the target for
+#: ~30-35 deg, so 290 deg measured = a true wrap of ~255-260 deg: well past 270 as measured, and at
+#: the caging limit in fact. (The model's 25 deg joint limit caps wraps of 16..24 mm targets at
+#: ~300-320 deg measured, so a stricter bar would reject most real wraps.)
+GRASP_MIN_WRAP_DEG = 290.0
 #: Grasping: minimum number of links touching the target ("several links in contact").
 GRASP_MIN_CONTACT_LINKS = 3
 #: Grasping: when the state carries no contact flags, a link counts as touching when its
@@ -170,7 +177,10 @@ def signed_bend(state: BodyState, base_yaw: float = 0.0) -> float:
 def packing_success(state: BodyState, direction: Direction | str, base_yaw: float = 0.0) -> SuccessResult:
     """Curled beyond one full turn in ``direction`` and compact (see the PACKING_* constants)."""
     _check_state(state)
-    direction = Direction(direction)
+    try:
+        direction = Direction(direction)
+    except ValueError:
+        raise ValueError(f"direction: unknown value {direction!r} (expected 'left' or 'right')") from None
     sign = 1.0 if direction is Direction.LEFT else -1.0
     bend = math.degrees(sign * signed_bend(state, base_yaw))
     length = float(state.arc_length()[-1])
@@ -188,10 +198,35 @@ def packing_success(state: BodyState, direction: Direction | str, base_yaw: floa
     return SuccessResult(ok_bend and ok_compact, Task.PACKING, metrics, reason)
 
 
-def surface_gaps(state: BodyState, target: ObjectSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Resampled backbone and the body-surface gap of each sample to the target outline, m."""
+def convex_hull(points: np.ndarray) -> np.ndarray:
+    """Counter-clockwise convex hull (Andrew's monotone chain)."""
+    pts = sorted(map(tuple, np.asarray(points, float)))
+
+    def half(seq):
+        out: list[tuple[float, float]] = []
+        for p in seq:
+            while len(out) >= 2 and (
+                (out[-1][0] - out[-2][0]) * (p[1] - out[-2][1]) - (out[-1][1] - out[-2][1]) * (p[0] - out[-2][0])
+            ) <= 0:
+                out.pop()
+            out.append(p)
+        return out
+
+    lower, upper = half(pts), half(reversed(pts))
+    return np.array(lower[:-1] + upper[:-1])
+
+
+def surface_gaps(
+    state: BodyState, target: ObjectSpec, hull: bool = False
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Resampled backbone and each sample's body-surface gap to the target outline, m.
+
+    ``hull=True`` measures to the outline's convex hull: a body wrapping a star bridges from tip
+    to tip and cannot follow its valleys, so "hugging" is judged against the hull.
+    """
     pts, arc, hw, links = resample(state)
-    gap = polygon_signed_distance(pts, target.footprint()) - hw
+    outline = target.footprint()
+    gap = polygon_signed_distance(pts, convex_hull(outline) if hull else outline) - hw
     return pts, arc, gap, links
 
 
@@ -210,8 +245,8 @@ def reaching_success(state: BodyState, target: ObjectSpec) -> SuccessResult:
 
 
 def wrap_angle(state: BodyState, target: ObjectSpec, hug_gap: float = GRASP_HUG_GAP) -> float:
-    """Largest |winding| about the target centre of a contiguous stretch hugging the target, deg."""
-    pts, _, gap, _ = surface_gaps(state, target)
+    """Largest |winding| about the target centre of a contiguous stretch hugging its hull, deg."""
+    pts, _, gap, _ = surface_gaps(state, target, hull=True)
     ang = np.arctan2(pts[:, 1] - target.y, pts[:, 0] - target.x)
     dang = (np.diff(ang) + math.pi) % (2 * math.pi) - math.pi
     near = gap <= hug_gap

@@ -1,0 +1,169 @@
+"""Condition sampler and instruction templates: counts, reproducibility, disjoint splits, validity."""
+
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+import pytest
+
+from spirob.instructions import HELDOUT_TEMPLATES, TRAIN_TEMPLATES, make_instruction, parse_instruction, templates
+from spirob.sampling import (
+    DEFAULT_COUNTS,
+    DISTRACTOR_COUNT,
+    GRASP_REGION,
+    OBJECT_GAP,
+    PACKING_REGION,
+    REACH_REGION,
+    body_from_joints,
+    body_length,
+    condition_key,
+    get_condition,
+    sample_conditions,
+    split_of_cell,
+)
+from spirob.scene import Colour, Direction, ObjectSpec, Role, SceneSpec, Shape, Task
+from spirob.success import evaluate
+
+TASKS = list(Task)
+
+
+@pytest.fixture(scope="module")
+def default_sets() -> dict[tuple[Task, str], list[SceneSpec]]:
+    return {(t, s): sample_conditions(t, s) for t in TASKS for s in ("train", "test")}
+
+
+def test_default_counts_match_the_paper(default_sets):
+    expected = {("packing", "train"): 18, ("reaching", "train"): 32, ("grasping", "train"): 148,
+                ("packing", "test"): 50, ("reaching", "test"): 50, ("grasping", "test"): 100}
+    for (task, split), specs in default_sets.items():
+        assert len(specs) == expected[(task.value, split)] == DEFAULT_COUNTS[(task, split)]
+        assert [s.condition_id for s in specs] == [f"{task.value}-{split}-{i:04d}" for i in range(len(specs))]
+        assert all(s.task is task for s in specs)
+
+
+def test_every_spec_validates_and_round_trips_yaml(default_sets):
+    for specs in default_sets.values():
+        for spec in specs:
+            spec.validate()
+            assert SceneSpec.from_dict(__import__("yaml").safe_load(spec.to_yaml())) == spec
+
+
+def test_reproducible_and_prefix_stable(default_sets):
+    again = sample_conditions(Task.GRASPING, "train", n=10)
+    assert again == default_sets[(Task.GRASPING, "train")][:10]
+    assert get_condition("reaching", "test", 7) == default_sets[(Task.REACHING, "test")][7]
+    other = sample_conditions(Task.GRASPING, "train", n=10, seed=1)
+    assert all(a != b for a, b in zip(other, again))
+
+
+def test_splits_are_disjoint_by_cell_across_seeds(default_sets):
+    for task in TASKS:
+        train_keys = {condition_key(s) for s in default_sets[(task, "train")]}
+        train_keys |= {condition_key(s) for s in sample_conditions(task, "train", n=20, seed=5)}
+        test_keys = {condition_key(s) for s in default_sets[(task, "test")]}
+        assert train_keys and test_keys
+        assert not train_keys & test_keys, task
+        assert all(split_of_cell(task, k) == "train" for k in train_keys)
+        assert all(split_of_cell(task, k) == "test" for k in test_keys)
+        train_specs = {s.to_json() for s in default_sets[(task, "train")]}
+        assert not train_specs & {s.to_json() for s in default_sets[(task, "test")]}
+
+
+def test_split_key_survives_yaml_rounding(default_sets):
+    for spec in default_sets[(Task.PACKING, "test")][:10]:
+        back = SceneSpec.from_dict(__import__("yaml").safe_load(spec.to_yaml()))
+        assert condition_key(back) == condition_key(spec)
+
+
+def test_packing_conditions(default_sets):
+    for split in ("train", "test"):
+        specs = default_sets[(Task.PACKING, split)]
+        dirs = [s.direction for s in specs]
+        assert dirs.count(Direction.LEFT) == dirs.count(Direction.RIGHT)  # balanced
+        bends = []
+        for s in specs:
+            q = np.asarray(s.robot.reset_joints)
+            assert q.shape == (24,)
+            assert np.max(np.abs(np.degrees(q))) <= PACKING_REGION.max_joint_deg + 1e-6
+            assert np.max(np.abs(np.diff(np.degrees(q)))) < 6.0  # smooth
+            bends.append(math.degrees(q.sum()))
+            assert parse_instruction(s.instruction).direction is s.direction
+            assert parse_instruction(s.instruction).task is Task.PACKING
+            assert not evaluate(s, body_from_joints(q)).success  # the reset pose is no solution
+        assert min(bends) < -20 and max(bends) > 20  # starts bent both ways
+        assert len({round(b) for b in bends}) > len(bends) // 2
+
+
+@pytest.mark.parametrize("task", [Task.REACHING, Task.GRASPING])
+def test_object_scenes(default_sets, task):
+    specs = default_sets[(task, "train")] + default_sets[(task, "test")]
+    reg = GRASP_REGION if task is Task.GRASPING else REACH_REGION
+    shapes, colours, sides = set(), set(), set()
+    straight = body_from_joints(np.zeros(24))
+    for s in specs:
+        tgt = s.target
+        assert tgt is not None and tgt.anchored
+        assert DISTRACTOR_COUNT[0] <= len(s.objects) - 1 <= DISTRACTOR_COUNT[1]
+        shapes.add(tgt.shape)
+        colours.add(tgt.colour)
+        sides.add(tgt.y > 0)
+        rho = math.hypot(tgt.x, tgt.y) / body_length()
+        bearing = math.degrees(math.atan2(abs(tgt.y), tgt.x))
+        assert reg.range_frac[0] - 1e-3 <= rho <= reg.range_frac[1] + 1e-3
+        assert reg.bearing_deg[0] - 0.1 <= bearing <= reg.bearing_deg[1] + 0.1
+        assert reg.size[0] - 1e-4 <= tgt.size <= reg.size[1] + 1e-4
+        for i, a in enumerate(s.objects):
+            for b in s.objects[i + 1:]:
+                assert math.hypot(a.x - b.x, a.y - b.y) >= a.size + b.size + OBJECT_GAP - 1e-3
+            if a.role is Role.DISTRACTOR:
+                assert (a.shape, a.colour) != (tgt.shape, tgt.colour)  # unambiguous instruction
+        parsed = parse_instruction(s.instruction)
+        assert (parsed.task, parsed.colour, parsed.shape) == (task, tgt.colour, tgt.shape)
+        assert not evaluate(s, straight).success  # nothing is solved at reset
+    assert shapes == set(Shape) and colours == set(Colour) and sides == {True, False}
+    distractor_shapes = {o.shape for s in specs for o in s.objects if o.role is Role.DISTRACTOR}
+    assert distractor_shapes == set(Shape)
+
+
+def test_heldout_phrasing_uses_unseen_wording():
+    train_words = {t.split("{")[0].strip() for task in TASKS for t in TRAIN_TEMPLATES[task]}
+    for task in TASKS:
+        assert set(TRAIN_TEMPLATES[task]).isdisjoint(HELDOUT_TEMPLATES[task])
+        assert len(TRAIN_TEMPLATES[task]) >= 5 and len(HELDOUT_TEMPLATES[task]) >= 3
+        specs = sample_conditions(task, "test", n=6, phrasing="heldout")
+        for s in specs:
+            prefix = re.split(r" (the )?(left|right|red|green|blue)\b", s.instruction)[0]
+            assert prefix not in train_words, s.instruction
+        base = sample_conditions(task, "test", n=6)
+        assert [s.objects for s in specs] == [s.objects for s in base]  # same conditions, new words
+
+
+def test_every_template_parses_back():
+    obj = ObjectSpec(Shape.HEXAGONAL_PRISM, Colour.GREEN, 0.2, 0.1, role=Role.TARGET)
+    for task in TASKS:
+        for phrasing in ("train", "heldout"):
+            for i in range(len(templates(task, phrasing))):
+                text = make_instruction(task, direction="right", target=obj, template=i, phrasing=phrasing)
+                p = parse_instruction(text)
+                assert p.task is task, text
+                if task is Task.PACKING:
+                    assert p.direction is Direction.RIGHT
+                else:
+                    assert (p.colour, p.shape) == (Colour.GREEN, Shape.HEXAGONAL_PRISM)
+    assert make_instruction("grasping", target=obj) == "grasp the green hexagonal prism"
+    assert make_instruction("packing", direction="left") == "curl to the left"
+
+
+def test_bad_arguments_name_the_problem():
+    with pytest.raises(ValueError, match="task"):
+        sample_conditions("juggling", "train")
+    with pytest.raises(ValueError, match="split"):
+        sample_conditions("packing", "validation")
+    with pytest.raises(ValueError, match="n"):
+        sample_conditions("packing", "train", n=-1)
+    with pytest.raises(ValueError, match="phrasing"):
+        sample_conditions("packing", "train", n=1, phrasing="poetic")
+    with pytest.raises(ValueError, match="direction"):
+        make_instruction("packing")
