@@ -34,8 +34,10 @@ def register(subparsers: Any) -> None:
     r = sub.add_parser("report", help="contact sheet + summary table + expert test success rate")
     r.add_argument("dir")
     r.add_argument("--out", default=None, help="output folder (default DIR/report)")
-    r.add_argument("--test-conditions", type=int, default=10,
-                   help="test conditions per task to measure the expert on (0 = skip)")
+    r.add_argument("--test-conditions", type=int, default=None,
+                   help="test conditions per task to measure the expert on (default: all "
+                        "50/50/100; 0 = skip)")
+    r.add_argument("--workers", type=int, default=2, help="processes for the test rollouts")
     r.add_argument("--seed", type=int, default=0)
     r.set_defaults(func=_report)
 
@@ -78,7 +80,8 @@ def _report(args: argparse.Namespace) -> int:
     from swim_demos.report import make_report
 
     try:
-        make_report(args.dir, out=args.out, test_conditions=args.test_conditions, seed=args.seed)
+        make_report(args.dir, out=args.out, test_conditions=args.test_conditions, seed=args.seed,
+                    workers=args.workers)
     except (fmt.DatasetFormatError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
