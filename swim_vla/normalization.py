@@ -1,0 +1,78 @@
+"""BOUNDS_Q99 normalisation (OpenVLA-OFT) for commands and tendon lengths.
+
+``clip(2 (x - q01) / (q99 - q01 + 1e-8) - 1, -1, 1)``; dimensions that are constant in the data
+(min == max) map to 0; inverse ``0.5 (a + 1) (q99 - q01 + 1e-8) + q01``. The bounds come from the
+dataset's ``.stats`` and are stored in the checkpoint, never hard-coded.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+
+EPS = 1e-8
+REQUIRED = ("q01", "q99")
+
+
+class Normalizer:
+    """Per-dimension q01/q99 bounds for one quantity (e.g. ``commands``)."""
+
+    def __init__(self, name: str, q01: Any, q99: Any, vmin: Any = None, vmax: Any = None) -> None:
+        self.name = name
+        self.q01 = np.asarray(q01, dtype=np.float32).reshape(-1)
+        self.q99 = np.asarray(q99, dtype=np.float32).reshape(-1)
+        if self.q01.shape != self.q99.shape:
+            raise ValueError(f"stats[{name!r}]: q01 {self.q01.shape} and q99 {self.q99.shape} differ in shape")
+        if not (np.isfinite(self.q01).all() and np.isfinite(self.q99).all()):
+            raise ValueError(f"stats[{name!r}]: q01/q99 must be finite")
+        if (self.q99 < self.q01).any():
+            raise ValueError(f"stats[{name!r}]: q99 < q01 in some dimension")
+        lo = self.q01 if vmin is None else np.asarray(vmin, dtype=np.float32).reshape(-1)
+        hi = self.q99 if vmax is None else np.asarray(vmax, dtype=np.float32).reshape(-1)
+        self.constant = (hi - lo) == 0
+
+    @property
+    def dim(self) -> int:
+        return int(self.q01.shape[0])
+
+    @classmethod
+    def from_stats(cls, name: str, stats: Mapping[str, Any]) -> "Normalizer":
+        if name not in stats:
+            raise KeyError(f"dataset stats lack {name!r} (have {sorted(stats)})")
+        s = stats[name]
+        for k in REQUIRED:
+            if k not in s:
+                raise KeyError(f"dataset stats[{name!r}] lacks {k!r}")
+        return cls(name, s["q01"], s["q99"], s.get("min"), s.get("max"))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"q01": self.q01.tolist(), "q99": self.q99.tolist(), "constant": self.constant.tolist()}
+
+    @classmethod
+    def from_dict(cls, name: str, d: Mapping[str, Any]) -> "Normalizer":
+        n = cls(name, d["q01"], d["q99"])
+        n.constant = np.asarray(d.get("constant", [False] * n.dim), dtype=bool)
+        return n
+
+    def _t(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        kw = dict(device=x.device, dtype=torch.float32)
+        return torch.as_tensor(self.q01, **kw), torch.as_tensor(self.q99, **kw), torch.as_tensor(self.constant, device=x.device)
+
+    def normalize(self, x: torch.Tensor | np.ndarray) -> torch.Tensor:
+        x = torch.as_tensor(x, dtype=torch.float32)
+        lo, hi, const = self._t(x)
+        y = torch.clamp(2 * (x - lo) / (hi - lo + EPS) - 1, -1, 1)
+        return torch.where(const, torch.zeros_like(y), y)
+
+    def unnormalize(self, a: torch.Tensor | np.ndarray) -> torch.Tensor:
+        a = torch.as_tensor(a, dtype=torch.float32)
+        lo, hi, _ = self._t(a)
+        return 0.5 * (a + 1) * (hi - lo + EPS) + lo
+
+
+def normalizers_from_stats(stats: Mapping[str, Any]) -> dict[str, Normalizer]:
+    """Command and tendon normalisers from a dataset's ``.stats``."""
+    return {k: Normalizer.from_stats(k, stats) for k in ("commands", "tendons")}

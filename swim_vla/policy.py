@@ -1,0 +1,114 @@
+"""Inference API: ``Policy.load(dir).predict(image, instruction, tendon_lengths)``.
+
+Inputs are validated (clear errors naming the argument), commands come back in physical units
+(motor torques, un-normalised with the checkpoint's q01/q99 bounds) and are never NaN.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Optional, Sequence
+
+import numpy as np
+import torch
+
+from .checkpoint import KINDS, load_model
+from .modeling_swim_vla import InstructionError
+
+
+class PolicyInputError(ValueError):
+    """An input to ``predict`` has the wrong type, shape, dtype or value."""
+
+
+@dataclass
+class PolicyOutput:
+    commands: np.ndarray  # (H, 2) or (B, H, 2) float32, physical units
+    anchors: Optional[np.ndarray] = None  # (4, 2) or (B, 4, 2) normalised image coords; None without VSP head
+
+
+class Policy:
+    """A loaded SWIM-VLA checkpoint ready for single or batched queries."""
+
+    def __init__(self, model, normalizers, meta: dict[str, Any], device: str | torch.device = "cpu",
+                 default_seed: int = 0) -> None:
+        self.model = model.to(device).eval()
+        self.cfg = model.cfg
+        self.normalizers = normalizers
+        self.meta = meta
+        self.device = torch.device(device)
+        self.default_seed = default_seed
+
+    @classmethod
+    def load(cls, ckpt_dir: str | Path, device: str | torch.device = "cpu", kinds: tuple[str, ...] = KINDS,
+             default_seed: int = 0) -> "Policy":
+        model, normalizers, meta = load_model(ckpt_dir, kinds)
+        return cls(model, normalizers, meta, device, default_seed)
+
+    @property
+    def horizon(self) -> int:
+        return self.cfg.horizon
+
+    @property
+    def has_anchors(self) -> bool:
+        return self.model.vsp is not None
+
+    # ------------------------------------------------------------------ validation
+    def _check(self, image: Any, instruction: Any, tendons: Any) -> tuple[np.ndarray, list[str], np.ndarray, bool]:
+        if torch.is_tensor(image):
+            image = image.detach().cpu().numpy()
+        if not isinstance(image, np.ndarray):
+            raise PolicyInputError(f"image must be a numpy uint8 array, got {type(image).__name__}")
+        shp = tuple(self.cfg.image_shape)
+        if image.dtype != np.uint8:
+            raise PolicyInputError(f"image dtype must be uint8, got {image.dtype}")
+        if image.shape == shp:
+            batched = False
+            image = image[None]
+        elif image.ndim == 4 and image.shape[1:] == shp:
+            batched = True
+        else:
+            raise PolicyInputError(f"image shape must be {shp} or (B, {', '.join(map(str, shp))}), got {image.shape}")
+        B = image.shape[0]
+        if B == 0:
+            raise PolicyInputError("image batch is empty")
+        if isinstance(instruction, str):
+            instr = [instruction] * B
+        elif isinstance(instruction, Sequence) and batched:
+            instr = list(instruction)
+            if len(instr) != B:
+                raise PolicyInputError(f"got {len(instr)} instructions for {B} images")
+        else:
+            raise PolicyInputError(f"instruction must be a str (or a list of B str when batched), got {type(instruction).__name__}")
+        for i, s in enumerate(instr):
+            try:
+                self.model.text.ids(s)
+            except InstructionError as e:
+                raise PolicyInputError(f"instruction[{i}]: {e}" if batched else f"instruction: {e}") from None
+        ten = np.asarray(tendons, dtype=np.float32)
+        want = (B, self.cfg.proprio_dim) if batched else (self.cfg.proprio_dim,)
+        if ten.shape != want:
+            raise PolicyInputError(f"tendon_lengths shape must be {want}, got {ten.shape}")
+        if not np.isfinite(ten).all():
+            raise PolicyInputError(f"tendon_lengths contain NaN/Inf: {ten.tolist()}")
+        return image, instr, ten.reshape(B, -1), batched
+
+    # ------------------------------------------------------------------ predict
+    @torch.no_grad()
+    def predict(self, image: Any, instruction: str | Sequence[str], tendon_lengths: Any, seed: Optional[int] = None,
+                return_anchors: bool = True) -> PolicyOutput:
+        """Predict an H-step command chunk. ``seed=None`` uses the policy's default seed, so a
+        query is reproducible; pass different seeds to draw different diffusion samples."""
+        image, instr, ten, batched = self._check(image, instruction, tendon_lengths)
+        g = torch.Generator().manual_seed(self.default_seed if seed is None else int(seed))
+        img_t = torch.from_numpy(np.ascontiguousarray(image)).to(self.device)
+        ten_n = self.normalizers["tendons"].normalize(torch.from_numpy(ten)).to(self.device)
+        a_n, anchors = self.model.predict_normalized(img_t, instr, ten_n, g, with_anchors=return_anchors)
+        cmds = self.normalizers["commands"].unnormalize(a_n.cpu()).numpy().astype(np.float32)
+        if not np.isfinite(cmds).all():
+            raise FloatingPointError("policy produced non-finite commands; the checkpoint weights are corrupt")
+        anc = anchors.cpu().numpy().astype(np.float32) if anchors is not None else None
+        if not batched:
+            cmds = cmds[0]
+            anc = anc[0] if anc is not None else None
+        return PolicyOutput(commands=cmds, anchors=anc)

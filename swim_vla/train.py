@@ -1,0 +1,256 @@
+"""Training loop (Diffusion-Policy style, kept flat on purpose so it reads top to bottom).
+
+AdamW + linear warmup + cosine decay, optional bf16 autocast, gradient clipping, periodic
+training checkpoints with resume, tqdm progress, metrics CSV and a loss-curve PNG. Distributed
+when launched by ``torchrun`` (NCCL on GPUs, gloo on CPU); LoRA on the trunk whenever the config
+names ``trunk.pretrained_dir``.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import shutil
+import time
+from pathlib import Path
+from typing import Any, Optional
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch.utils.data import DataLoader, DistributedSampler, RandomSampler
+
+from .checkpoint import load_model, load_optimizer, read_checkpoint, save_checkpoint
+from .configuration_swim_vla import SwimVLAConfig
+from .modeling_swim_vla import SwimVLAModel
+from .normalization import normalizers_from_stats
+
+CKPT_DIR = "checkpoints"
+METRICS = "metrics.csv"
+FIELDS = ["step", "lr", "loss", "action_loss", "vsp_loss", "vsp_px", "samples_per_s", "elapsed_s"]
+KEEP_CHECKPOINTS = 2
+
+
+def collate(items: list[dict]) -> dict[str, Any]:
+    """Stack contract items; images stay uint8 (the model preprocesses them)."""
+    return {
+        "image": torch.from_numpy(np.stack([it["image"] for it in items])),
+        "instruction": [it["instruction"] for it in items],
+        "tendons": torch.from_numpy(np.stack([it["tendons"] for it in items]).astype(np.float32)),
+        "anchors": torch.from_numpy(np.stack([it["anchors"] for it in items]).astype(np.float32)),
+        "actions": torch.from_numpy(np.stack([it["actions"] for it in items]).astype(np.float32)),
+        "action_mask": torch.from_numpy(np.stack([it["action_mask"] for it in items]).astype(bool)),
+    }
+
+
+def lr_lambda(cfg: SwimVLAConfig, total: int):
+    tr = cfg.train
+
+    def f(step: int) -> float:
+        if step < tr.warmup_steps:
+            return (step + 1) / tr.warmup_steps
+        p = min(1.0, (step - tr.warmup_steps) / max(1, total - tr.warmup_steps))
+        return tr.min_lr_ratio + (1 - tr.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * p))
+
+    return f
+
+
+def use_bf16(cfg: SwimVLAConfig, device: torch.device) -> bool:
+    """auto: bf16 on CUDA with bf16 support; fp32 on CPU, where bf16 autocast measured slower
+    for this model size (benchmarks/policy.py prints both)."""
+    p = cfg.train.precision
+    if p == "auto":
+        return device.type == "cuda" and torch.cuda.is_bf16_supported()
+    return p == "bf16"
+
+
+def _dist_setup() -> tuple[int, int, int]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group(backend="nccl" if torch.cuda.is_available() else "gloo")
+    if dist.is_initialized():
+        return dist.get_rank(), dist.get_world_size(), int(os.environ.get("LOCAL_RANK", dist.get_rank()))
+    return 0, 1, 0
+
+
+def latest_checkpoint(out_dir: Path) -> Optional[Path]:
+    d = out_dir / CKPT_DIR
+    if not d.is_dir():
+        return None
+    cands = sorted(p for p in d.iterdir() if p.is_dir() and p.name.startswith("step_") and (p / "meta.json").exists())
+    return cands[-1] if cands else None
+
+
+def _batch_to(batch: dict, device: torch.device, norms) -> dict:
+    return {
+        "images": batch["image"].to(device, non_blocking=True),
+        "instructions": batch["instruction"],
+        "tendons": norms["tendons"].normalize(batch["tendons"]).to(device),
+        "actions": norms["commands"].normalize(batch["actions"]).to(device),
+        "action_mask": batch["action_mask"].to(device),
+        "anchors": batch["anchors"].to(device),
+    }
+
+
+def train(cfg: SwimVLAConfig, out_dir: str | Path, dataset: Any = None, data_dir: Optional[str | Path] = None,
+          steps: Optional[int] = None, resume: bool = False, device: Optional[str] = None,
+          progress: bool = True) -> dict[str, Any]:
+    """Train ``cfg`` on ``dataset`` (or ``swim_demos.dataset.DemoDataset(data_dir)``); returns the
+    last logged metrics and output paths. ``steps`` overrides ``cfg.train.steps``."""
+    rank, world, local_rank = _dist_setup()
+    out_dir = Path(out_dir)
+    total = int(steps or cfg.train.steps)
+    if device is None:
+        device = f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu"
+    dev = torch.device(device)
+    if dev.type == "cuda":
+        torch.cuda.set_device(dev)
+    if dataset is None:
+        if data_dir is None:
+            raise ValueError("train() needs dataset= or data_dir=")
+        from swim_demos.dataset import DemoDataset
+
+        dataset = DemoDataset(data_dir)
+    norms = normalizers_from_stats(dataset.stats)
+    fingerprint = str(getattr(dataset, "fingerprint", "unknown"))
+
+    torch.manual_seed(cfg.train.seed)  # identical init on every rank (DDP also broadcasts rank 0)
+    model = SwimVLAModel(cfg).to(dev)
+    params = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=cfg.train.lr, betas=cfg.train.betas, weight_decay=cfg.train.weight_decay)
+    start = 0
+    ckpt = latest_checkpoint(out_dir) if resume else None
+    if ckpt is not None:
+        c_cfg, meta, _ = read_checkpoint(ckpt, ("training",))
+        if c_cfg.to_dict() != cfg.to_dict():
+            raise ValueError(f"--resume: config differs from the one in {ckpt}")
+        if meta["dataset_fingerprint"] != fingerprint:
+            raise ValueError(f"--resume: dataset fingerprint {fingerprint} != {meta['dataset_fingerprint']} in {ckpt}")
+        loaded, _, _ = load_model(ckpt, ("training",))
+        model.load_state_dict(loaded.state_dict())
+        load_optimizer(ckpt, opt)
+        start = int(meta["step"])
+    torch.manual_seed(cfg.train.seed * 1000 + rank + start)  # per-rank noise/dropout stream
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda(cfg, total), last_epoch=start - 1) if start else \
+        torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda(cfg, total))
+    net = model
+    if world > 1:
+        net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[dev.index] if dev.type == "cuda" else None)
+
+    bs = cfg.train.batch_size
+    if world > 1:
+        sampler = DistributedSampler(dataset, num_replicas=world, rank=rank, shuffle=True, seed=cfg.train.seed,
+                                     drop_last=len(dataset) >= bs * world)
+    else:
+        sampler = RandomSampler(dataset, generator=torch.Generator().manual_seed(cfg.train.seed + start))
+    loader = DataLoader(dataset, batch_size=bs, sampler=sampler, collate_fn=collate, num_workers=cfg.train.num_workers,
+                        drop_last=len(dataset) >= bs, persistent_workers=cfg.train.num_workers > 0)
+    bf16 = use_bf16(cfg, dev)
+
+    is_main = rank == 0
+    if is_main:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        new_csv = not (out_dir / METRICS).exists() or start == 0
+        csv_f = open(out_dir / METRICS, "w" if new_csv else "a", newline="")
+        writer = csv.DictWriter(csv_f, fieldnames=FIELDS)
+        if new_csv:
+            writer.writeheader()
+    pbar = None
+    if is_main and progress:
+        from tqdm.auto import tqdm
+
+        pbar = tqdm(total=total, initial=start, desc=f"train {cfg.method}", dynamic_ncols=True)
+
+    last: dict[str, Any] = {}
+    acc: dict[str, list[float]] = {}
+    t0 = time.perf_counter()
+    t_log, n_log = t0, 0
+    step, epoch = start, 0
+    net.train()
+    while step < total:
+        if isinstance(sampler, DistributedSampler):
+            sampler.set_epoch(epoch)
+        for batch in loader:
+            if step >= total:
+                break
+            b = _batch_to(batch, dev, norms)
+            with torch.autocast(device_type=dev.type, dtype=torch.bfloat16, enabled=bf16):
+                out = net(b["images"], b["instructions"], b["tendons"], b["actions"], b["action_mask"], b["anchors"])
+            opt.zero_grad(set_to_none=True)
+            out["loss"].backward()
+            torch.nn.utils.clip_grad_norm_(params, cfg.train.grad_clip)
+            opt.step()
+            sched.step()
+            step += 1
+            n_log += b["images"].shape[0] * world
+            for k in ("loss", "action_loss", "vsp_loss", "vsp_px"):
+                if k in out:
+                    acc.setdefault(k, []).append(float(out[k].detach()))
+            if pbar is not None:
+                pbar.update(1)
+            if step % cfg.train.log_every == 0 or step == total:
+                now = time.perf_counter()
+                row = {k: float(np.mean(v)) for k, v in acc.items()}
+                row.update(step=step, lr=sched.get_last_lr()[0], samples_per_s=n_log / max(now - t_log, 1e-9),
+                           elapsed_s=now - t0)
+                acc, t_log, n_log = {}, now, 0
+                last = row
+                if is_main:
+                    writer.writerow({k: row.get(k, "") for k in FIELDS})
+                    csv_f.flush()
+                    if pbar is not None:
+                        pbar.set_postfix(loss=f"{row['loss']:.4f}", **({"vsp_px": f"{row['vsp_px']:.1f}"} if "vsp_px" in row else {}))
+            if step % cfg.train.checkpoint_every == 0 or step == total:
+                if is_main:
+                    save_checkpoint(model, out_dir / CKPT_DIR / f"step_{step:07d}", norms, fingerprint, "training", step, opt)
+                    _prune(out_dir / CKPT_DIR)
+                if world > 1:
+                    dist.barrier()
+        epoch += 1
+
+    result: dict[str, Any] = {"metrics": last, "out_dir": str(out_dir), "steps": step}
+    if is_main:
+        if pbar is not None:
+            pbar.close()
+        csv_f.close()
+        result["policy"] = str(save_checkpoint(model, out_dir / "policy", norms, fingerprint, "deployable", step))
+        if model.vsp is not None:
+            result["policy_diagnostics"] = str(save_checkpoint(model, out_dir / "policy_diagnostics", norms, fingerprint,
+                                                               "diagnostics", step))
+        result["plot"] = str(plot_curves(out_dir / METRICS, out_dir / "loss_curves.png", cfg.method))
+    if world > 1:
+        dist.barrier()
+    return result
+
+
+def _prune(d: Path) -> None:
+    cands = sorted(p for p in d.iterdir() if p.is_dir() and p.name.startswith("step_"))
+    for p in cands[:-KEEP_CHECKPOINTS]:
+        shutil.rmtree(p, ignore_errors=True)
+
+
+def plot_curves(metrics_csv: Path, out_png: Path, title: str = "") -> Path:
+    """Action loss (log scale) and VSP error in pixels against step."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = list(csv.DictReader(open(metrics_csv)))
+    steps = [int(r["step"]) for r in rows]
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.5))
+    ax[0].plot(steps, [float(r["action_loss"]) for r in rows])
+    ax[0].set_yscale("log")
+    ax[0].set_xlabel("step")
+    ax[0].set_ylabel("action loss")
+    vsp = [(s, float(r["vsp_px"])) for s, r in zip(steps, rows) if r.get("vsp_px")]
+    if vsp:
+        ax[1].plot(*zip(*vsp), color="tab:orange")
+    ax[1].set_xlabel("step")
+    ax[1].set_ylabel("VSP error [px]")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(out_png, dpi=100)
+    plt.close(fig)
+    return out_png
