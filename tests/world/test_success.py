@@ -211,3 +211,43 @@ def test_bad_state_is_rejected_naming_the_field():
         reaching_success(BodyState(body.backbone, body.link_half_widths[:-1]), TARGET)
     with pytest.raises(ValueError, match="direction"):
         packing_success(body, "up")
+
+
+# ----- on the real simulator ----------------------------------------------------------------------
+def test_checks_on_simulated_curls_and_wraps():
+    """Held torques on the MuJoCo model: full curl packs, a ramped curl wraps, straight does not."""
+    from spirob.env import SpiRobEnv
+    from spirob.sampling import sample_conditions
+
+    env = SpiRobEnv(render=False)
+    hi = float(env.command_high[0])
+    pack = sample_conditions("packing", "train", n=2)[1]  # a "right" condition
+    env.reset(pack)
+    assert not evaluate(pack, env.body_state()).success
+    for _ in range(25):
+        env.step(np.array([0.0, hi]))
+    assert evaluate(pack, env.body_state()).success
+    assert not packing_success(env.body_state(), Direction.LEFT).success
+
+    target = ObjectSpec(Shape.CYLINDER, Colour.BLUE, 0.276, 0.071, size=0.021, role=Role.TARGET)
+    grasp = SceneSpec(Task.GRASPING, "grasp the blue cylinder", objects=(target,))
+    env.reset(grasp)
+    straight = env.body_state()
+    assert not evaluate(grasp, straight).success
+    for k in range(40):
+        env.step(np.array([hi * min(1.0, (k + 1) / 25), 0.0]))
+    res = evaluate(grasp, env.body_state())
+    assert res.success, res.reason
+    assert res.metrics["contacts_from_simulator"] == 1.0
+
+    reach_target = ObjectSpec(Shape.HEXAGONAL_PRISM, Colour.RED, 0.16, 0.16, size=0.025, role=Role.TARGET)
+    reach = SceneSpec(Task.REACHING, "reach the red hexagonal prism", objects=(reach_target,))
+    env.reset(reach)
+    assert not evaluate(reach, env.body_state()).success
+    gaps = []
+    for f in (0.2, 0.25, 0.3, 0.35):
+        env.reset(reach)
+        for _ in range(25):
+            env.step(np.array([hi * f, 0.0]))
+        gaps.append(evaluate(reach, env.body_state()).metrics["distal_gap_m"])
+    assert min(gaps) <= REACH_MAX_GAP
