@@ -93,14 +93,13 @@ class Job:
 _WORKER_ENV: dict[str, Any] = {}
 
 
-def _worker_envs():
-    """One rendering and one physics-only env per worker process, built lazily."""
+def _render_env():
+    """One rendering env per worker process, built lazily (experts use ``sim.physics_env``)."""
     if not _WORKER_ENV:
         from swim_demos import sim
 
         _WORKER_ENV["render"] = sim.make_env(render=True)
-        _WORKER_ENV["physics"] = sim.make_env(render=False)
-    return _WORKER_ENV["render"], _WORKER_ENV["physics"]
+    return _WORKER_ENV["render"]
 
 
 def run_condition(job: Job) -> dict[str, Any]:
@@ -110,7 +109,7 @@ def run_condition(job: Job) -> dict[str, Any]:
     from swim_demos.experts.base import ExpertPlanError, check_plan, get_expert, min_pairwise_distance
 
     spec = SceneSpec.from_dict(job.spec)
-    render_env, _ = _worker_envs()
+    render_env = _render_env()
     tmin, tmax = sim.torque_range(render_env)
     expert = get_expert(job.task)
     rng = np.random.default_rng(job.seed)
@@ -146,7 +145,7 @@ def run_condition(job: Job) -> dict[str, Any]:
                     f"on the rendered replay ({result.reason}); the expert is not deterministic or "
                     f"uses a different env configuration")
             writer.end_episode(obs.image, obs.backbone, {
-                "task": job.task, "instruction": spec.instruction, "seed": job.seed,
+                "task": job.task, "instruction": spec.instruction, "seed": job.seed, "spec": job.spec,
                 "success": bool(result.success), "success_metrics": _plain(result.metrics),
                 "final_tendons": np.asarray(obs.tendons, float).tolist(),
                 "final_anchors": np.asarray(obs.anchors, float).tolist(),
