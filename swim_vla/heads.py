@@ -103,7 +103,7 @@ class DiffusionHead(nn.Module):
 
     def forward(self, a_noisy: torch.Tensor, n: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         c = nn.functional.gelu(cond + self.time_mlp(sinusoidal_embedding(n, self.time_dim)))
-        x = self.in_proj(a_noisy.flatten(1))
+        x = self.in_proj(a_noisy.flatten(1)) + c  # condition enters the input as well as every FiLM
         for b in self.blocks:
             x = b(x, c)
         return self.out(self.out_norm(x)).view(-1, self.horizon, self.action_dim)
