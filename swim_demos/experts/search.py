@@ -1,0 +1,205 @@
+"""Shared sampling search for the experts: parametric profiles, verified rollouts, CEM, variants.
+
+A *profile family* maps a parameter vector x in [0, 1]^d to a (T, 2) torque sequence. The search
+samples x, rolls each sequence out in the render-free env, keeps the ones whose final state passes
+``spirob.success.evaluate`` and, until ``n`` mutually distinct successes exist, spends the rest of
+its budget on (1) local perturbations and co-contraction variants of successes (cheap: near a
+success most neighbours succeed, and adding the same tension to both tendons leaves the net moment
+and hence the shape unchanged while the command differs), or (2) while nothing succeeded yet, a
+cross-entropy update towards the best-scoring candidates.
+
+``early_stop`` ends a candidate at the first step whose state passes the check *and still passes
+after holding that command for ``hold`` more steps*; the returned sequence is exactly that prefix
+plus the hold, so the generator's replay from reset ends in the verified state.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any, Callable, Protocol
+
+import numpy as np
+
+from swim_demos.experts.base import ExpertPlanError, MAX_STEPS, SearchStats, min_distance, select_distinct
+
+
+class ProfileFamily(Protocol):
+    """Parametric torque profiles of one expert."""
+
+    dim: int
+
+    def build(self, x: np.ndarray) -> np.ndarray:
+        """(T, 2) absolute torques for parameters ``x`` in [0, 1]^dim."""
+        ...
+
+
+@dataclass(frozen=True)
+class SearchConfig:
+    """Budget and search shape (validated: bad values name the field)."""
+
+    batch: int = 8  # candidates per round
+    max_rollouts: int = 96
+    elite_frac: float = 0.25  # CEM elite fraction
+    cem_min_std: float = 0.08
+    local_std: float = 0.12  # perturbation size around successes (in x units)
+    cocontraction_steps: tuple[float, ...] = (0.012, 0.024, 0.036)  # N m added to both drives
+    early_stop: bool = True
+    hold: int = 3  # steps the success must survive (early stop)
+
+    def validate(self) -> "SearchConfig":
+        for name in ("batch", "max_rollouts", "hold"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"SearchConfig.{name}: must be >= 1, got {getattr(self, name)}")
+        if not 0 < self.elite_frac <= 1:
+            raise ValueError(f"SearchConfig.elite_frac: must be in (0, 1], got {self.elite_frac}")
+        if self.local_std <= 0 or self.cem_min_std <= 0:
+            raise ValueError("SearchConfig.local_std / cem_min_std: must be > 0")
+        return self
+
+
+@dataclass
+class Candidate:
+    x: np.ndarray | None  # profile parameters (None for a co-contraction variant)
+    commands: np.ndarray  # what was (or will be) rolled out
+    score: float = -np.inf
+    accepted: np.ndarray | None = None  # the verified sequence (prefix + hold) if successful
+    origin: str = "sample"
+
+
+def _lift(seq: np.ndarray, delta: float, tmax: float) -> np.ndarray | None:
+    """Both drives + delta (None if that leaves the range: the net moment would change)."""
+    out = np.asarray(seq, np.float64) + delta
+    return None if out.max() > tmax + 1e-12 else out
+
+
+def rollout(env: Any, spec: Any, commands: np.ndarray, score_fn: Callable[[Any], float],
+            early_stop: bool, hold: int, check: Callable[[Any], bool] | None = None
+            ) -> tuple[np.ndarray | None, float]:
+    """Roll ``commands`` out from reset; (verified sequence or None, best score seen).
+
+    ``check(env)`` is a cheap precondition (e.g. enough contacts) before the full success check.
+    """
+    from spirob.success import evaluate
+
+    cmds = np.asarray(commands, np.float64)
+    env.reset(spec)
+    best = -np.inf
+    T = len(cmds)
+    for t in range(T):
+        env.step(cmds[t])
+        last = t == T - 1
+        if not (early_stop or last):
+            continue
+        if check is not None and not last and not check(env):
+            continue
+        res = evaluate(spec, env.body_state())
+        best = max(best, score_fn(res))
+        if not res.success:
+            continue
+        if last and not early_stop:
+            return cmds.copy(), best
+        # success: it must survive holding this command for `hold` steps
+        snap = env.snapshot()
+        for _ in range(hold):
+            env.step(cmds[t])
+        res2 = evaluate(spec, env.body_state())
+        if res2.success and t + 1 + hold <= MAX_STEPS:
+            return np.concatenate([cmds[: t + 1], np.repeat(cmds[t: t + 1], hold, axis=0)]), best
+        env.restore(snap)
+    return None, best
+
+
+def run_search(spec: Any, family: ProfileFamily, rng: np.random.Generator, n: int,
+               score_fn: Callable[[Any], float], cfg: SearchConfig, stats: SearchStats,
+               check: Callable[[Any], bool] | None = None, label: str = "expert"
+               ) -> list[np.ndarray]:
+    """``n`` distinct verified sequences for ``spec`` or ``ExpertPlanError`` (see module doc).
+
+    ``stats`` is filled in place (also when the search fails) for the acceptance summary.
+    """
+    from swim_demos import sim
+
+    cfg.validate()
+    t0 = time.perf_counter()
+    env = sim.physics_env()
+    tmin, tmax = sim.torque_range(env)
+    thr = min_distance(tmax, tmin)
+    mean, std = np.full(family.dim, 0.5), np.full(family.dim, 0.5)
+    history: list[Candidate] = []
+    pool: list[Candidate] = []
+    lifted: set[int] = set()
+    chosen = None
+    best_score = -np.inf
+    while stats.rollouts < cfg.max_rollouts:
+        batch: list[Candidate] = []
+        if pool:
+            # exploit: co-contraction variants of each success once, then local perturbations
+            for i, c in enumerate(pool):
+                if i in lifted or c.origin == "cocontraction":
+                    continue
+                lifted.add(i)
+                for d in cfg.cocontraction_steps:
+                    seq = _lift(c.accepted, d, tmax)
+                    if seq is not None:
+                        batch.append(Candidate(None, seq, origin="cocontraction"))
+                break
+            while len(batch) < cfg.batch:
+                src = pool[int(rng.integers(len(pool)))]
+                base = src.x if src.x is not None else mean
+                x = np.clip(base + rng.normal(0, cfg.local_std, family.dim), 0, 1)
+                batch.append(Candidate(x, family.build(x), origin="local"))
+        else:
+            for _ in range(cfg.batch):
+                x = np.clip(mean + std * rng.standard_normal(family.dim), 0, 1) if history \
+                    else rng.random(family.dim)
+                batch.append(Candidate(x, family.build(x)))
+        for c in batch:
+            if stats.rollouts >= cfg.max_rollouts:
+                break
+            c.commands = np.clip(c.commands, tmin, tmax)
+            stats.rollouts += 1
+            c.accepted, c.score = rollout(env, spec, c.commands, score_fn, cfg.early_stop, cfg.hold, check)
+            best_score = max(best_score, c.score)
+            history.append(c)
+            if c.accepted is not None:
+                stats.accepted += 1
+                pool.append(c)
+        if len(pool) >= n:
+            chosen = select_distinct([c.accepted for c in pool], n, thr)
+            if chosen is not None:
+                break
+        if not pool:  # CEM update on the scored candidates
+            scored = [c for c in history if c.x is not None]
+            k = max(2, int(round(cfg.elite_frac * len(scored))))
+            elite = np.array([c.x for c in sorted(scored, key=lambda c: -c.score)[:k]])
+            mean = elite.mean(axis=0)
+            std = np.maximum(elite.std(axis=0), cfg.cem_min_std)
+    stats.seconds = time.perf_counter() - t0
+    stats.extra.update({"best_score": float(best_score), "successes": len(pool),
+                   "from_cocontraction": sum(c.origin == "cocontraction" for c in pool)})
+    if chosen is None:
+        raise ExpertPlanError(
+            f"{spec.condition_id}: {label} found {len(pool)} successful sequences in {stats.rollouts} "
+            f"rollouts (best score {best_score:.3g}) but not {n} mutually distinct ones")
+    return [pool[i].accepted.astype(np.float32) for i in chosen]
+
+
+# ----- profile primitives ------------------------------------------------------------------------
+
+def ramp(peak: float, steps: int, gamma: float = 1.0, start: float = 0.0) -> np.ndarray:
+    """``steps`` values rising from ``start`` to ``peak`` along (k/steps)^gamma (last = peak)."""
+    steps = max(1, int(steps))
+    s = (np.arange(1, steps + 1) / steps) ** gamma
+    return start + (peak - start) * s
+
+
+def two_channel(active: np.ndarray, passive: np.ndarray, side: float) -> np.ndarray:
+    """Stack (active, passive) into (left, right) for a target on the ``side`` (> 0 = left)."""
+    a, p = np.asarray(active, float), np.asarray(passive, float)
+    return np.stack([a, p], axis=1) if side > 0 else np.stack([p, a], axis=1)
+
+
+def gated(u: float, threshold: float) -> float:
+    """0 for u below ``threshold``, then linear to 1: lets one parameter switch a feature off."""
+    return max(0.0, (u - threshold) / (1.0 - threshold))
