@@ -1,0 +1,196 @@
+"""The recorder process: every message of a run into one Rerun ``.rrd`` file.
+
+Entities are ``/<node>/<output>``; each message is one ``rr.log`` row on the timelines
+``wall_time`` and ``seq`` (and ``sim_time`` when the message carries one). Archetypes: images
+-> Image, 2-D points -> Points2D, 1-D arrays -> Scalars (time series), N-D arrays -> Tensor,
+text -> TextLog, records -> TextDocument (JSON). A blueprint lays the views out. On STOP or
+SIGTERM the queue is drained, the file flushed and per-topic counts written next to it
+(``<file>.counts.json``) and published to the launcher.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import queue
+import signal
+import sys
+import threading
+import time
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from . import messages as M
+from . import transport as T
+
+log = logging.getLogger("recorder")
+VIEW_OF_TYPE = {"image": "image", "points2d": "points", "array": "series", "text": "text", "record": "doc"}
+
+
+class Recorder:
+    def __init__(self, cfg: dict) -> None:
+        import rerun as rr
+
+        self.cfg = cfg
+        self.run_id = cfg["run_id"]
+        self.path = cfg["path"]
+        self.topics = {f"{t['node']}/{t['output']}": t for t in cfg["topics"]}
+        self.kinds: dict[str, str] = {}
+        for name, t in self.topics.items():
+            if len(t["types"]) == 1:
+                self.kinds[name] = VIEW_OF_TYPE[t["types"][0]]
+        self.counts = {name: 0 for name in self.topics}
+        self.rejected = 0
+        self.q: queue.SimpleQueue = queue.SimpleQueue()
+        self.stop = threading.Event()
+        self._series_named: set[str] = set()
+        self.rec = rr.RecordingStream("swim-flow", recording_id=self.run_id)
+        self.rec.save(self.path, default_blueprint=self.blueprint())
+        self.rec.send_recording_name(self.run_id) if hasattr(self.rec, "send_recording_name") else None
+
+    def blueprint(self) -> Any:
+        import rerun.blueprint as rrb
+
+        views: list[Any] = []
+        for name, kind in sorted(self.kinds.items()):
+            origin = "/" + name
+            if kind in ("image", "points"):
+                views.append(rrb.Spatial2DView(origin=origin, name=name))
+            elif kind == "series":
+                views.append(rrb.TimeSeriesView(origin=origin, name=name))
+            elif kind == "tensor":
+                views.append(rrb.TensorView(origin=origin, name=name))
+            elif kind == "doc":
+                views.append(rrb.TextDocumentView(origin=origin, name=name))
+        views.append(rrb.TextLogView(origin="/", name="events"))
+        return rrb.Blueprint(rrb.Grid(*views), collapse_panels=True)
+
+    def on_sample(self, sample: Any) -> None:
+        # Zenoh callback: copy bytes out and hand off; no decoding or Zenoh calls here.
+        att = sample.attachment
+        self.q.put((str(sample.key_expr), sample.payload.to_bytes(), att.to_bytes() if att is not None else None))
+
+    def log_one(self, key: str, payload: bytes, att: bytes | None) -> None:
+        import rerun as rr
+
+        name = key.split("/", 2)[2]
+        if name not in self.topics:
+            return
+        try:
+            header, body = M.decode(payload, att)
+        except M.MessageError as exc:
+            self.rejected += 1
+            if self.rejected == 1:
+                log.warning("dropping malformed message on %s: %s (further ones are counted)", name, exc)
+            return
+        if body is None:  # end of stream
+            return
+        rec = self.rec
+        rec.set_time("wall_time", timestamp=np.datetime64(header.stamp_ns, "ns"))
+        rec.set_time("seq", sequence=header.seq)
+        if header.sim_time is not None:
+            rec.set_time("sim_time", duration=header.sim_time)
+        else:
+            rec.disable_timeline("sim_time")
+        path = "/" + name
+        kind = self._kind(body)
+        if self.kinds.get(name) != kind:
+            self.kinds[name] = kind
+            rec.send_blueprint(self.blueprint())
+        if isinstance(body, M.Image):
+            rec.log(path, rr.Image(body.data, color_model="BGR" if body.encoding.startswith("bgr") else None))
+        elif isinstance(body, M.Points2D):
+            rec.log(path, rr.Points2D(body.points, labels=body.labels))
+        elif isinstance(body, M.Array):
+            if kind == "series":
+                if body.names and name not in self._series_named:
+                    rec.log(path, rr.SeriesLines(names=body.names), static=True)
+                    self._series_named.add(name)
+                rec.log(path, rr.Scalars(np.atleast_1d(body.data).astype(np.float64)))
+            else:
+                rec.log(path, rr.Tensor(body.data))
+        elif isinstance(body, M.Text):
+            rec.log(path, rr.TextLog(body.text, level=body.level))
+        elif isinstance(body, M.Record):
+            rec.log(path, rr.TextDocument(json.dumps(body.data, indent=1, default=_jsonable)))
+        self.counts[name] = self.counts.get(name, 0) + 1
+
+    @staticmethod
+    def _kind(body: Any) -> str:
+        if isinstance(body, M.Array):
+            return "series" if body.data.ndim <= 1 and body.data.size <= 64 else "tensor"
+        return VIEW_OF_TYPE[body.TYPE]
+
+    def loop(self, stats_pub: Any) -> None:
+        last_msg = time.monotonic()
+        last_stats = 0.0
+        stop_seen: float | None = None
+        while True:
+            try:
+                item = self.q.get(timeout=0.05)
+                self.log_one(*item)
+                last_msg = time.monotonic()
+            except queue.Empty:
+                pass
+            now = time.monotonic()
+            if now - last_stats > 0.5:
+                stats_pub.put(msgpack.packb({"counts": self.counts}))
+                last_stats = now
+            if self.stop.is_set():
+                stop_seen = stop_seen or now
+                # drain what is still in flight: quiet for 0.3 s, at most 3 s
+                if (self.q.empty() and now - last_msg > 0.3) or now - stop_seen > 3.0:
+                    break
+
+    def finish(self, stats_pub: Any) -> None:
+        self.rec.flush(timeout_sec=10.0)
+        self.rec.disconnect()
+        with open(self.path + ".counts.json", "w") as fh:
+            json.dump({"run_id": self.run_id, "counts": self.counts, "rejected": self.rejected}, fh, indent=1)
+        stats_pub.put(msgpack.packb({"counts": self.counts, "final": True}))
+
+
+def _jsonable(o: Any) -> Any:
+    if isinstance(o, np.ndarray):
+        return o.tolist() if o.size <= 1000 else f"<array {o.dtype} {list(o.shape)}>"
+    if isinstance(o, (bytes, bytearray)):
+        return f"<{len(o)} bytes>"
+    return str(o)
+
+
+def main() -> None:
+    cfg = json.loads(os.environ["SWIM_FLOW_RECORDER"])
+    T.die_with_parent(cfg.get("launcher_pid"))
+    logging.basicConfig(level="INFO", stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s")
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    r = Recorder(cfg)
+    signal.signal(signal.SIGTERM, lambda *_: r.stop.set())
+    session = T.open_session(cfg["zenoh"])
+    run = cfg["run_id"]
+    sub = session.declare_subscriber(f"{T.PREFIX}/{run}/*/*", r.on_sample)
+    ctl = session.declare_subscriber(T.ctl_key(run), lambda s: r.stop.set() if _is_stop(s) else None)
+    stats_pub = session.declare_publisher(T.stats_key(run, T.RECORDER_ID))
+    lv = session.liveliness()
+    tokens = [lv.declare_token(T.alive_key(run, T.RECORDER_ID)), lv.declare_token(T.ready_key(run, T.RECORDER_ID))]
+    try:
+        r.loop(stats_pub)
+    finally:
+        r.finish(stats_pub)
+        for t in tokens:
+            t.undeclare()
+        sub.undeclare()
+        ctl.undeclare()
+        session.close()
+
+
+def _is_stop(sample: Any) -> bool:
+    # The recorder ignores STOP for nodes: the launcher SIGTERMs it after the nodes are gone,
+    # so messages the nodes send while stopping are still recorded.
+    return False
+
+
+if __name__ == "__main__":
+    main()
