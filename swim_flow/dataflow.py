@@ -377,6 +377,7 @@ def _node_config(nraw: dict, i: int, base: Path, add, lines) -> NodeConfig:
                 f"parameter {e.key}: {e.msg}")
     # inputs
     inputs: dict[str, InputSpec] = {}
+    named: set[str] = set(nraw.get("inputs") or {}) if isinstance(nraw.get("inputs"), dict) else set()
     for port, src in (nraw.get("inputs") or {}).items() if isinstance(nraw.get("inputs"), dict) else []:
         p = ("nodes", i, "inputs", port)
         qsize, drop = 10, "oldest"
@@ -413,7 +414,7 @@ def _node_config(nraw: dict, i: int, base: Path, add, lines) -> NodeConfig:
         inputs[port] = inp
     if spec is not None:
         for port, pdecl in spec.inputs.items():
-            if not pdecl.optional and port not in inputs:
+            if not pdecl.optional and port not in named:
                 add(("nodes", i, "inputs"), f"required input {port!r} is not connected")
     # outputs
     outs_raw = nraw.get("outputs")

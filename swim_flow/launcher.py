@@ -263,6 +263,8 @@ class Launcher:
     def _loop(self, stop_signal: list[int]) -> None:
         start = time.monotonic()
         next_status = start + self.opts.status_every
+        for p in self.procs.values():
+            p._prev = (time.time(), 0, 0)
         finishing = {n.id for n in self.local if n.finishes_run}
         while True:
             now = time.monotonic()
