@@ -1,0 +1,44 @@
+"""Helpers for runtime tests: run the real CLI in a subprocess and find leftover processes."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+TEST_NODES = Path(__file__).resolve().parent / "test_nodes"
+
+
+def write_flow(tmp_path: Path, text: str, name: str = "flow.yaml") -> Path:
+    p = tmp_path / name
+    p.write_text(textwrap.dedent(text).replace("@NODES@", str(TEST_NODES)))
+    return p
+
+
+def cli(*args: str, timeout: float = 60, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "swim_flow.cli", *args], cwd=ROOT, capture_output=True,
+                          text=True, timeout=timeout, **kw)
+
+
+def processes_with(marker: str) -> list[int]:
+    """Pids whose environment mentions ``marker`` (every run's children carry the run id)."""
+    pids = []
+    for d in os.listdir("/proc"):
+        if not d.isdigit() or int(d) == os.getpid():
+            continue
+        try:
+            env = open(f"/proc/{d}/environ", "rb").read()
+            stat = open(f"/proc/{d}/stat").read()
+        except OSError:
+            continue
+        if marker.encode() in env and ") Z " not in stat:
+            pids.append(int(d))
+    return pids
+
+
+def load_summary(p: Path) -> dict:
+    return json.loads(p.read_text())

@@ -1,0 +1,175 @@
+"""End-to-end runs with real node processes and real Zenoh on loopback."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from swim_flow import rrd
+
+from flow_helpers import ROOT, cli, load_summary, processes_with, write_flow
+
+
+def test_pingpong_end_to_end_and_recording_is_complete(tmp_path, run_id):
+    rec, summ = tmp_path / "pp.rrd", tmp_path / "summary.json"
+    r = cli("run", "dataflows/examples/pingpong.yaml", "--record", str(rec), "--summary", str(summ),
+            "--run-id", run_id, "--set", "sink.count=25")
+    assert r.returncode == 0, r.stderr
+    s = load_summary(summ)
+    assert s["stop_reason"].startswith("finishing nodes done")
+    assert s["nodes"]["sink"]["state"] == "done" and s["nodes"]["sink"]["in"]["in"] == 25
+    assert "[sink] INFO sink: received 25 messages" in r.stderr  # logs forwarded with node id
+    sent = {f"{n}/{o}": c for n, st in s["nodes"].items() for o, c in st["out"].items()}
+    assert sent["source/frame"] >= 25 and sent["sink/count"] == 25
+    in_file = rrd.topic_counts(rec)
+    assert in_file == sent  # every message published is in the recording
+    assert s["recording"]["counts"] == sent  # and the recorder counted the same
+    assert {"wall_time", "seq"} <= rrd.timelines(rec) and rrd.has_blueprint(rec)
+    assert not processes_with(run_id)
+
+
+def test_crashing_node_stops_run_nonzero_with_traceback(tmp_path, run_id):
+    flow = write_flow(tmp_path, """
+        name: crash
+        nodes:
+          - id: boom
+            node: @NODES@/crasher.py
+            params: {fail_after: 2}
+            inputs: {tick: timer/hz/20}
+          - id: sink
+            node: count_sink
+            inputs: {in: boom/out}
+        """)
+    t0 = time.monotonic()
+    r = cli("run", str(flow), "--no-record", "--run-id", run_id, "--quiet")
+    assert r.returncode == 1
+    assert "[boom] Traceback (most recent call last):" in r.stderr
+    assert "[boom] RuntimeError: deliberate failure after 2 ticks" in r.stderr
+    assert "ERROR: node 'boom' exited with code 1" in r.stderr
+    assert time.monotonic() - t0 < 30
+    assert not processes_with(run_id)
+
+
+def test_restart_on_failure_and_downstream_event(tmp_path, run_id):
+    marker = tmp_path / "failed-once"
+    flow = write_flow(tmp_path, f"""
+        name: restart
+        nodes:
+          - id: flaky
+            node: @NODES@/crasher.py
+            params: {{fail_after: 2, marker: "{marker}", total: 4}}
+            inputs: {{tick: timer/hz/20}}
+            restart: {{policy: on-failure, max_restarts: 2, backoff_s: 0.1}}
+          - id: sink
+            node: count_sink
+            inputs: {{in: flaky/out}}
+            finishes_run: true
+        """)
+    summ = tmp_path / "s.json"
+    r = cli("run", str(flow), "--no-record", "--run-id", run_id, "--summary", str(summ))
+    assert r.returncode == 0, r.stderr
+    assert marker.exists()
+    s = load_summary(summ)
+    assert s["nodes"]["flaky"]["restarts"] == 1
+    assert "restarting in 0.10 s (restart 1/2)" in r.stderr
+    # the sink saw the restart event, then the clean end of stream, and ended the run
+    assert s["nodes"]["sink"]["out"]["status"] >= 2
+    assert s["nodes"]["sink"]["in"]["in"] == 2 + 4
+
+
+def test_restart_limit_exhausted_fails(tmp_path, run_id):
+    flow = write_flow(tmp_path, """
+        name: exhaust
+        nodes:
+          - id: flaky
+            node: @NODES@/crasher.py
+            params: {fail_after: 1}
+            inputs: {tick: timer/hz/50}
+            restart: {policy: on-failure, max_restarts: 1, backoff_s: 0}
+        """)
+    r = cli("run", str(flow), "--no-record", "--run-id", run_id, "--quiet")
+    assert r.returncode == 1 and "after 1 restarts" in r.stderr
+
+
+def test_stop_after(tmp_path, run_id):
+    summ = tmp_path / "s.json"
+    t0 = time.monotonic()
+    r = cli("run", "dataflows/examples/pingpong.yaml", "--no-record", "--stop-after", "1.5", "--set", "sink.count=0",
+            "--run-id", run_id, "--summary", str(summ), "--quiet")
+    dt = time.monotonic() - t0
+    assert r.returncode == 0, r.stderr
+    s = load_summary(summ)
+    assert s["stop_reason"] == "--stop-after 1.5 s"
+    assert all(n["state"] in ("stopped", "done") for n in s["nodes"].values())
+    assert 10 <= s["nodes"]["sink"]["in"]["in"] <= 40  # ~20 Hz for 1.5 s
+    assert dt < 20
+    assert not processes_with(run_id)
+
+
+def _start_launcher(tmp_path, run_id, extra=()):
+    rec = tmp_path / "sig.rrd"
+    p = subprocess.Popen([sys.executable, "-m", "swim_flow.cli", "run", "dataflows/examples/pingpong.yaml",
+                          "--set", "sink.count=0", "--run-id", run_id, "--record", str(rec), *extra],
+                         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + 30
+    for line in p.stdout:
+        if "started" in line or time.monotonic() > deadline:
+            break
+    time.sleep(1.0)
+    assert len(processes_with(run_id)) == 5  # 4 nodes + recorder
+    return p, rec
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_signal_stops_cleanly_without_orphans(tmp_path, run_id, sig):
+    p, rec = _start_launcher(tmp_path, run_id)
+    p.send_signal(sig)
+    out, _ = p.communicate(timeout=30)
+    assert p.returncode == 0, out
+    assert "run stopped (" in out
+    assert not processes_with(run_id)
+    counts = rrd.topic_counts(rec)  # flushed on stop
+    assert counts.get("source/frame", 0) >= 10
+
+
+def test_sigkill_of_launcher_leaves_no_orphans(tmp_path, run_id):
+    p, rec = _start_launcher(tmp_path, run_id)
+    p.kill()
+    p.wait()
+    deadline = time.monotonic() + 10
+    while processes_with(run_id) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not processes_with(run_id)
+    # the recorder got SIGTERM through PR_SET_PDEATHSIG and still flushed its file
+    assert rrd.topic_counts(rec).get("source/frame", 0) >= 10
+
+
+def test_malformed_messages_are_dropped_and_counted(tmp_path, run_id):
+    flow = write_flow(tmp_path, """
+        name: inject
+        nodes:
+          - id: bad
+            node: @NODES@/injector.py
+            params: {valid: 6}
+            inputs: {tick: timer/hz/20}
+          - id: sink
+            node: @NODES@/typed_sink.py
+            params: {count: 6}
+            inputs: {in: bad/out}
+            finishes_run: true
+        """)
+    summ, rec = tmp_path / "s.json", tmp_path / "inj.rrd"
+    r = cli("run", str(flow), "--record", str(rec), "--run-id", run_id, "--summary", str(summ))
+    assert r.returncode == 0, r.stderr
+    s = load_summary(summ)
+    assert s["nodes"]["sink"]["in"]["in"] == 6 and s["nodes"]["sink"]["state"] == "done"
+    # logged once per kind, not once per message
+    assert r.stderr.count("dropping malformed message on input 'in'") == 1
+    assert r.stderr.count("dropping wrong-type message on input 'in'") == 1
+    # the recorder also survived: it kept the 6 valid arrays and the 6 texts
+    assert rrd.topic_counts(rec)["bad/out"] == 12
