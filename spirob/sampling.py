@@ -121,9 +121,22 @@ class GraspRegion:
     distal loops (a 30 mm cylinder never got past ~215 deg).
     """
 
-    range_frac: tuple[float, float] = (0.58, 0.74)
+    range_frac: tuple[float, float] = (0.62, 0.75)  # envelope over all sizes (see range_bounds)
     bearing_deg: tuple[float, float] = (10.0, 32.0)
     size: tuple[float, float] = (0.015, 0.024)
+    #: The wrappable range shrinks with target size: the distal body beyond the first contact
+    #: must be long enough to go ~290 deg round it. Measured by the grasping expert's profile
+    #: search (8 profiles per cell, cylinders, bearing 10/20/30 deg): 15 mm wraps at 0.29..0.32 m,
+    #: 18 mm at 0.28..0.31, 21 mm at 0.27..0.30, 24 mm at 0.27..0.28 m; nearer targets stop at
+    #: 230..290 deg (the tip hooks their near face), farther ones at ~370 deg score but < 3 contacts.
+    range_centre_frac: float = 0.718  # band centre at size[0], fraction of L
+    range_slope_frac: float = -6.59  # band centre shift per metre of size above size[0]
+    range_half_frac: float = 0.0294  # band half-width (+-12.5 mm)
+
+    def range_bounds(self, size: float) -> tuple[float, float]:
+        """Range band (fractions of L) sampled for a target of circumradius ``size``."""
+        c = self.range_centre_frac + self.range_slope_frac * (size - self.size[0])
+        return max(self.range_frac[0], c - self.range_half_frac), min(self.range_frac[1], c + self.range_half_frac)
 
 
 @dataclass(frozen=True)
@@ -277,7 +290,7 @@ def _target_xy(task: Task, rng: np.random.Generator) -> tuple[float, float, floa
     length = body_length()
     reg = GRASP_REGION if task is Task.GRASPING else REACH_REGION
     size = rng.uniform(*reg.size)
-    rho_frac = rng.uniform(*reg.range_frac)
+    rho_frac = rng.uniform(*(reg.range_bounds(size) if isinstance(reg, GraspRegion) else reg.range_frac))
     rho = length * rho_frac
     top = reg.max_bearing(rho_frac) if isinstance(reg, ReachRegion) else reg.bearing_deg[1]
     bearing = math.radians(rng.uniform(reg.bearing_deg[0], top))
