@@ -144,6 +144,9 @@ def run_search(spec: Any, family: ProfileFamily, rng: np.random.Generator, n: in
                     if seq is not None:
                         batch.append(Candidate(None, seq, origin="cocontraction"))
                 break
+            while len(batch) < cfg.batch // 2:  # fresh samples keep the pool diverse
+                x = rng.random(family.dim)
+                batch.append(Candidate(x, family.build(x)))
             while len(batch) < cfg.batch:
                 src = pool[int(rng.integers(len(pool)))]
                 base = src.x if src.x is not None else mean

@@ -1,0 +1,106 @@
+"""Grasping expert: an optional swing / pre-curl phase, then a wrap ramp on the target's side.
+
+The body curls from the tip, so whether the distal loop closes *around* an anchored target (and
+not onto its near face) depends on where the loop is when the tip first meets it: the swing away
+from the target, a small pre-curl, the ramp speed and its peak move that moment. The quasi-static
+map gives the net torque at which the free body first touches the target; ramp peaks are sampled
+from there up to the drive limit. Parameters x in [0, 1]^8:
+
+    x0 swing amplitude (passive drive, 40 % of samples none)  x1 swing/pre-curl steps 2..8
+    x2 pre-curl on the active drive (50 % none)               x3 ramp speed (log 1..30 mN m/step)
+    x4 ramp peak (contact torque .. torque_max)               x5 co-contraction (30 % none)
+    x6 onset delay 0..4 steps                                 x7 ramp shape exponent 0.6..1.8
+
+Rollouts stop early at a wrap that survives a 3-step hold (``search.rollout``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from spirob.scene import SceneSpec, Task
+from swim_demos.experts.base import SearchStats
+from swim_demos.experts.search import SearchConfig, gated, ramp, run_search, two_channel
+
+MAX_RAMP_STEPS = 40
+TAIL_STEPS = 4
+
+
+@dataclass
+class GraspProfiles:
+    """The grasp profile family for one condition (side and torque scale from the map)."""
+
+    side: float
+    tau_contact: float
+    tmax: float
+    dim: int = 8
+
+    def build(self, x: np.ndarray) -> np.ndarray:
+        swing_amp = 0.08 * gated(x[0], 0.4)
+        pre_steps = 2 + int(round(6 * x[1]))
+        precurl = 0.02 * gated(x[2], 0.5)
+        rate = math.exp(math.log(0.001) + x[3] * (math.log(0.03) - math.log(0.001)))
+        lo = min(self.tau_contact, 0.8 * self.tmax)
+        peak = lo + x[4] * (self.tmax - lo)
+        co = 0.05 * gated(x[5], 0.3)
+        delay = int(round(4 * x[6]))
+        gamma = 0.6 + 1.2 * x[7]
+        act, pas = [np.zeros(delay)], [np.zeros(delay)]
+        if swing_amp > 0 or precurl > 0:
+            act.append(np.full(pre_steps, precurl))
+            pas.append(np.full(pre_steps, swing_amp))
+        start = precurl
+        steps = int(np.clip(math.ceil((peak - start) / rate), 1, MAX_RAMP_STEPS))
+        act.append(ramp(peak, steps, gamma, start))
+        pas.append(co * np.minimum(1.0, np.arange(1, steps + 1) / 5.0))  # release swing, build co
+        act.append(np.full(TAIL_STEPS, peak))
+        pas.append(np.full(TAIL_STEPS, co))
+        seq = two_channel(np.concatenate(act), np.concatenate(pas), self.side)
+        return np.clip(seq, 0.0, self.tmax)
+
+
+def grasp_score(res) -> float:
+    """Progress towards a grasp: wrap angle plus a bonus for enough touching links."""
+    return res.metrics["wrap_deg"] + 30.0 * min(res.metrics["contact_links"], 3.0)
+
+
+class GraspingExpert:
+    """``Expert`` for grasping (see module docstring)."""
+
+    task = Task.GRASPING
+
+    def __init__(self, config: SearchConfig = SearchConfig(max_rollouts=110)):
+        self.config = config.validate()
+        self.last_search: SearchStats | None = None
+
+    def profiles(self, spec: SceneSpec) -> GraspProfiles:
+        from swim_demos import sim
+        from swim_demos.experts import quasistatic as qsm
+
+        env = sim.physics_env()
+        qs = qsm.load(env)
+        target = spec.target
+        side = 1.0 if target.y >= 0 else -1.0
+        idx = qs.side(side)
+        gaps = qsm.target_gaps(qs, target)[idx]
+        touching = np.nonzero(gaps <= 0.0)[0]
+        k = idx[touching[0]] if touching.size else idx[int(np.argmin(gaps))]
+        tmax = float(env.command_high.min())
+        return GraspProfiles(side, float(abs(qs.torques[k])), tmax)
+
+    def plan(self, spec: SceneSpec, rng: np.random.Generator, n: int = 4) -> list[np.ndarray]:
+        if spec.task is not Task.GRASPING or spec.target is None:
+            raise ValueError(f"{spec.condition_id}: GraspingExpert needs a grasping spec with a target")
+        self.last_search = stats = SearchStats()
+        family = self.profiles(spec)
+        stats.extra["tau_contact"] = family.tau_contact
+        target_index = spec.target_index
+
+        def enough_contacts(env) -> bool:
+            return sum(c.object == target_index for c in env.contacts()) >= 3
+
+        return run_search(spec, family, rng, n, grasp_score, self.config, stats,
+                          check=enough_contacts, label="grasping expert")

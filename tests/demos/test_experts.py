@@ -1,0 +1,90 @@
+"""Experts on real training conditions: n verified successes, distinct, deterministic, and a clear
+ExpertPlanError when a condition is impossible (the search gives up within its budget)."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import replace
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np
+import pytest
+
+from spirob.sampling import sample_conditions
+from spirob.scene import Task
+from swim_demos import sim
+from swim_demos.experts.base import (
+    ExpertPlanError, check_plan, get_expert, min_distance, min_pairwise_distance,
+)
+from swim_demos.experts.grasping import GraspingExpert
+from swim_demos.experts.packing import PackingExpert, PackingRanges
+from swim_demos.experts.reaching import ReachingExpert
+from swim_demos.experts.search import SearchConfig
+
+N_COND = {"packing": 2, "reaching": 3, "grasping": 2}
+
+
+def _conditions(task: str):
+    return sample_conditions(task, "train")[: N_COND[task]]
+
+
+@pytest.mark.parametrize("task", ["packing", "reaching", "grasping"])
+def test_expert_gives_n_distinct_verified_successes(task: str) -> None:
+    expert = get_expert(task)
+    tmin, tmax = sim.torque_range()
+    for spec in _conditions(task):
+        seqs = expert.plan(spec, np.random.default_rng(7), n=4)
+        dmin = check_plan(seqs, 4, tmin, tmax, where=f"{task} expert on {spec.condition_id}")
+        assert dmin >= min_distance(tmax, tmin)
+        for k, s in enumerate(seqs):
+            res = sim.rollout(spec, s)
+            assert res.success, f"{spec.condition_id} sequence {k}: {res.reason}"
+        st = expert.last_search
+        assert st is not None and st.accepted >= 4 and st.rollouts >= st.accepted
+        assert 0 < st.acceptance_rate <= 1
+
+
+@pytest.mark.parametrize("task", ["reaching", "grasping"])
+def test_expert_is_deterministic_for_a_seed(task: str) -> None:
+    spec = _conditions(task)[0]
+    a = get_expert(task).plan(spec, np.random.default_rng(3), n=4)
+    b = get_expert(task).plan(spec, np.random.default_rng(3), n=4)
+    assert len(a) == len(b) == 4
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+    c = get_expert(task).plan(spec, np.random.default_rng(4), n=4)
+    assert min_pairwise_distance([a[0], c[0]]) > 0 or not np.array_equal(a[1], c[1])
+
+
+def test_registry_gives_the_three_experts() -> None:
+    assert isinstance(get_expert(Task.PACKING), PackingExpert)
+    assert isinstance(get_expert(Task.REACHING), ReachingExpert)
+    assert isinstance(get_expert(Task.GRASPING), GraspingExpert)
+
+
+def test_grasping_impossible_target_raises() -> None:
+    spec = _conditions("grasping")[0]
+    far = replace(spec.target, x=0.02, y=0.25)  # beside the base: no curl of the body wraps it
+    spec = replace(spec, objects=(far,)).validate()
+    expert = GraspingExpert(SearchConfig(batch=6, max_rollouts=12))
+    with pytest.raises(ExpertPlanError, match=spec.condition_id):
+        expert.plan(spec, np.random.default_rng(0), n=4)
+    assert expert.last_search is not None and expert.last_search.rollouts == 12
+    assert expert.last_search.accepted == 0
+
+
+def test_reaching_impossible_target_raises() -> None:
+    spec = _conditions("reaching")[0]
+    far = replace(spec.target, x=-0.05, y=-0.24, size=0.02)  # behind the base, beyond the packed body
+    spec = replace(spec, objects=(far,)).validate()
+    expert = ReachingExpert(SearchConfig(batch=6, max_rollouts=12, early_stop=False))
+    with pytest.raises(ExpertPlanError, match="reaching expert"):
+        expert.plan(spec, np.random.default_rng(0), n=4)
+
+
+def test_packing_too_weak_raises() -> None:
+    spec = _conditions("packing")[0]
+    weak = PackingExpert(PackingRanges(peak=(0.02, 0.05), batch=4, max_rollouts=8))
+    with pytest.raises(ExpertPlanError):
+        weak.plan(spec, np.random.default_rng(0), n=4)
