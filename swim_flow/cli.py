@@ -51,6 +51,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         if unknown:
             print(f"--nodes: unknown node ids: {', '.join(unknown)}", file=sys.stderr)
             return EXIT_INVALID
+    df.zenoh.listen += args.listen
+    df.zenoh.connect += args.connect
     opts = RunOptions(stop_after=args.stop_after, record=args.record, no_record=args.no_record,
                       quiet=args.quiet, only=only, run_id=args.run_id, summary=args.summary)
     return Launcher(df, opts).run()
@@ -175,6 +177,10 @@ def build_parser() -> tuple[argparse.ArgumentParser, list[tuple[str, str]]]:
     p.add_argument("--nodes", metavar="ID,ID", help="run only these nodes here (the rest run on other hosts)")
     p.add_argument("--run-id", help="run id shared by all hosts of a multi-host run (default: generated)")
     p.add_argument("--summary", metavar="PATH", help="write a JSON summary (per-node counts, recording counts)")
+    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                   help="extra Zenoh endpoint the launcher listens on (e.g. tcp/0.0.0.0:7447); repeatable")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="Zenoh endpoint all processes connect to (router or another host); repeatable")
     _add_set(p)
     p.set_defaults(func=cmd_run)
 

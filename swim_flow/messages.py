@@ -224,44 +224,48 @@ def _array_from(buf: bytes | memoryview, offset: int, dtype: str, shape: list, n
     return np.frombuffer(buf, dtype=dt, count=count, offset=offset).reshape(shape)
 
 
-def encode(body: Body, header: Header) -> tuple[bytes | bytearray, bytes]:
-    """Encode ``body`` + ``header`` into (payload, attachment). One copy of array bytes at most."""
-    arrays: list[np.ndarray] = []
+def encode_body(body: Body) -> tuple[bytes | bytearray, list]:
+    """The payload (raw array bytes, then any msgpack record) and the array specs for the header."""
     if isinstance(body, Image):
         arrays = [body.data]
     elif isinstance(body, Array):
         arrays = [body.data]
     elif isinstance(body, Points2D):
         arrays = [body.points]
+    else:
+        arrays = []
     arrays = [np.ascontiguousarray(a) for a in arrays]
+    specs = [[a.dtype.str, list(a.shape), a.nbytes] for a in arrays]
     tail = b""
     if isinstance(body, Record):
         try:
             tail = msgpack.packb(body.data, default=_ext_default, use_bin_type=True)
         except (TypeError, ValueError) as exc:
             raise MessageError(f"record cannot be encoded: {exc}") from exc
-    att = msgpack.packb(
-        {
-            "v": WIRE_VERSION,
-            "type": body.TYPE,
-            "seq": header.seq,
-            "ts": header.stamp_ns,
-            "src": header.source,
-            "sim": header.sim_time,
-            "eos": header.eos,
-            "meta": body._meta(),
-            "arrays": [[a.dtype.str, list(a.shape), a.nbytes] for a in arrays],
-        },
-        use_bin_type=True,
-    )
     if len(arrays) == 1 and not tail:
-        payload: bytes | bytearray = arrays[0].data.cast("B") if arrays[0].nbytes else b""
-        return bytes(payload) if not isinstance(payload, bytes) else payload, att
+        return arrays[0].tobytes(), specs  # Zenoh takes bytes/bytearray only: this is the one copy
+    if not arrays:
+        return tail, specs
     out = bytearray()
     for a in arrays:
         out += a.data.cast("B") if a.nbytes else b""
     out += tail
-    return out, att
+    return out, specs
+
+
+def encode_header(body: Body, header: Header, specs: list) -> bytes:
+    """The msgpack header that travels as the Zenoh attachment."""
+    return msgpack.packb(
+        {"v": WIRE_VERSION, "type": body.TYPE, "seq": header.seq, "ts": header.stamp_ns, "src": header.source,
+         "sim": header.sim_time, "eos": header.eos, "meta": body._meta(), "arrays": specs},
+        use_bin_type=True,
+    )
+
+
+def encode(body: Body, header: Header) -> tuple[bytes | bytearray, bytes]:
+    """Encode ``body`` + ``header`` into (payload, attachment)."""
+    payload, specs = encode_body(body)
+    return payload, encode_header(body, header, specs)
 
 
 def encode_eos(source: str, seq: int) -> tuple[bytes, bytes]:

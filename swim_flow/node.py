@@ -19,6 +19,7 @@ import enum
 import logging
 import os
 import signal
+import queue
 import threading
 import time
 from collections import deque
@@ -51,6 +52,7 @@ class Event:
     value: Any = None
     header: M.Header | None = None
     upstream: str | None = None
+    recv_ns: int | None = None  # wall time the transport delivered it (latency monitoring)
 
 
 class Node:
@@ -64,10 +66,12 @@ class Node:
         self._cfg = cfg
         self._inputs: dict[str, dict] = cfg["inputs"]
         self._outputs: list[str] = cfg["outputs"]
-        self._cond = threading.Condition()
+        # per-input deques hold the data; `_wake` (a C-level queue, cheap to block on) carries one
+        # token per arrival, which keeps arrival order across inputs and wakes the main thread fast
+        self._lock = threading.Lock()
+        self._wake: queue.SimpleQueue = queue.SimpleQueue()
         self._queues: dict[str, deque] = {}
         self._ctl: deque[Event] = deque()
-        self._arrival = 0
         self._closed: set[str] = set()
         self._stopped = False
         self.stop_requested = False
@@ -112,15 +116,14 @@ class Node:
 
         def cb(sample: Any) -> None:
             att = sample.attachment
-            item = (sample.payload.to_bytes(), att.to_bytes() if att is not None else None)
-            with self._cond:
+            item = (sample.payload.to_bytes(), att.to_bytes() if att is not None else None, time.time_ns())
+            with self._lock:
                 if len(q) >= maxlen:
                     self.dropped += 1
                     if drop == "newest":
                         return
-                self._arrival += 1
-                q.append((self._arrival, item))
-                self._cond.notify()
+                q.append(item)  # a full deque(maxlen) drops its oldest entry
+            self._wake.put(port)
         return cb
 
     def _on_ctl(self, sample: Any) -> None:
@@ -149,9 +152,9 @@ class Node:
             self._alive_cond.notify_all()
 
     def _push_ctl(self, ev: Event) -> None:
-        with self._cond:
+        with self._lock:
             self._ctl.append(ev)
-            self._cond.notify()
+        self._wake.put(None)
 
     # ------------------------------------------------------------------ start-up handshake
     def wait_ready(self, timeout: float) -> None:
@@ -186,13 +189,12 @@ class Node:
             else:
                 nxt = time.monotonic()  # fell behind: do not burst
             n += 1
-            with self._cond:
+            with self._lock:
                 if q and len(q) >= (q.maxlen or 1):
                     self.dropped += 1
                     continue
-                self._arrival += 1
-                q.append((self._arrival, ("timer", n)))
-                self._cond.notify()
+                q.append(("timer", n))
+            self._wake.put(port)
 
     # ------------------------------------------------------------------ user API
     def __iter__(self) -> Iterator[Event]:
@@ -208,27 +210,32 @@ class Node:
         """The next event, or None after STOP was delivered / on timeout."""
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
-            with self._cond:
-                while True:
-                    if self._stopped:
-                        return None
-                    if self._ctl:
-                        ev = self._ctl.popleft()
-                        if ev.type is EventType.STOP:
-                            self._stopped = self.stop_requested = True
-                        return ev
-                    best = None
-                    for port, q in self._queues.items():
-                        if q and (best is None or q[0][0] < self._queues[best][0][0]):
-                            best = port
-                    if best is not None:
-                        _, item = self._queues[best].popleft()
-                        break
-                    left = None if deadline is None else deadline - time.monotonic()
-                    if left is not None and left <= 0:
-                        return None
-                    self._cond.wait(0.2 if left is None else min(left, 0.2))
-            ev = self._to_event(best, item)
+            if self._stopped:
+                return None
+            with self._lock:
+                ev = self._ctl.popleft() if self._ctl else None
+            if ev is not None:
+                if ev.type is EventType.STOP:
+                    self._stopped = self.stop_requested = True
+                return ev
+            left = None if deadline is None else deadline - time.monotonic()
+            try:
+                if left is not None and left <= 0:
+                    port = self._wake.get_nowait()
+                else:
+                    port = self._wake.get(timeout=0.2 if left is None else min(left, 0.2))
+            except queue.Empty:
+                if deadline is not None and time.monotonic() >= deadline:
+                    return None
+                continue
+            if port is None:
+                continue
+            with self._lock:
+                q = self._queues[port]
+                if not q:
+                    continue  # its entry was dropped (queue full, drop oldest)
+                item = q.popleft()
+            ev = self._to_event(port, item)
             if ev is not None:
                 return ev
 
@@ -237,7 +244,7 @@ class Node:
             self.stats_in[port] += 1
             return Event(EventType.INPUT, id=port, value=None,
                          header=M.Header(seq=item[1], stamp_ns=time.time_ns(), source="timer", type="timer"))
-        payload, att = item
+        payload, att, recv_ns = item
         try:
             header, body = M.decode(payload, att)
         except M.MessageError as exc:
@@ -254,7 +261,7 @@ class Node:
             self._reject(port, "wrong-type", f"got {header.type}, expected {M.type_names(decl.types)}")
             return None
         self.stats_in[port] += 1
-        return Event(EventType.INPUT, id=port, value=body, header=header, upstream=header.source)
+        return Event(EventType.INPUT, id=port, value=body, header=header, upstream=header.source, recv_ns=recv_ns)
 
     def _reject(self, port: str, kind: str, why: str) -> None:
         self.rejected += 1
@@ -275,8 +282,9 @@ class Node:
         if decl is not None and decl.types and not isinstance(body, decl.types):
             raise TypeError(f"output {port!r} carries {M.type_names(decl.types)}, not {body.TYPE}")
         self._seq[port] += 1
-        payload, att = M.encode(body, M.Header(seq=self._seq[port], stamp_ns=time.time_ns(), source=self.id,
-                                               sim_time=sim_time))
+        payload, specs = M.encode_body(body)  # copy first, so the stamp is the moment of sending
+        att = M.encode_header(body, M.Header(seq=self._seq[port], stamp_ns=time.time_ns(), source=self.id,
+                                             sim_time=sim_time), specs)
         pub.put(payload, attachment=att)
         self.stats_out[port] += 1
 

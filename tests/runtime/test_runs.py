@@ -173,3 +173,27 @@ def test_malformed_messages_are_dropped_and_counted(tmp_path, run_id):
     assert r.stderr.count("dropping wrong-type message on input 'in'") == 1
     # the recorder also survived: it kept the 6 valid arrays and the 6 texts
     assert rrd.topic_counts(rec)["bad/out"] == 12
+
+
+def test_two_launchers_share_one_run_over_an_endpoint(tmp_path, run_id):
+    """Multi-host set-up on loopback: host A runs source+ping, host B pong+sink, joined by an endpoint."""
+    from swim_flow.transport import free_port
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    common = ["dataflows/examples/pingpong.yaml", "--run-id", run_id, "--quiet"]
+    a = subprocess.Popen([sys.executable, "-m", "swim_flow.cli", "run", *common, "--nodes", "source,ping",
+                          "--listen", ep, "--no-record", "--stop-after", "40"], cwd=ROOT,
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        summ = tmp_path / "b.json"
+        b = cli("run", *common, "--nodes", "pong,sink", "--connect", ep, "--no-record", "--summary", str(summ),
+                "--set", "sink.count=15")
+        assert b.returncode == 0, b.stderr
+        s = load_summary(summ)
+        assert set(s["nodes"]) == {"pong", "sink"}
+        assert s["nodes"]["sink"]["state"] == "done" and s["nodes"]["sink"]["in"]["in"] == 15
+    finally:
+        a.send_signal(signal.SIGINT)
+        out, _ = a.communicate(timeout=30)
+    assert a.returncode == 0, out
+    assert not processes_with(run_id)

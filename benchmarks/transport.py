@@ -1,0 +1,152 @@
+"""Transport benchmark: swim-flow node -> node vs bare Zenoh between two processes.
+
+The bare-Zenoh subscriber takes the frame out of the sample as a numpy array inside its
+callback (the least any consumer does); the runtime additionally hands the sample to the node's
+main thread through a queue and decodes the msgpack header.
+
+256x256x3 uint8 frames (196 KB), at 10 Hz and as fast as possible. Prints p50/p99 latency,
+throughput and the runtime/raw ratio. Targets: p50 ratio <= 1.2 and runtime p50 < 1 ms.
+
+    .venv/bin/python benchmarks/transport.py [--count 200] [--max-count 1000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+HERE = Path(__file__).resolve().parent
+
+RAW = r'''
+import json, sys, time, threading, numpy as np, zenoh
+sys.path.insert(0, sys.argv[4])
+from swim_flow.transport import make_config
+role, ep, n, _, rate, size, out = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4], float(sys.argv[5]), int(sys.argv[6]), sys.argv[7]
+if role == "sub":
+    s = zenoh.open(make_config("peer", [ep], []))
+    lat, done, times = [], threading.Event(), []
+    def cb(sample):
+        # a minimal real consumer: get the frame as a numpy array, then take the time
+        frame = np.frombuffer(sample.payload.to_bytes(), np.uint8).reshape(size, size, 3)
+        now = time.time_ns()
+        lat.append((now - int.from_bytes(sample.attachment.to_bytes()[:8], "little")) / 1e6)
+        times.append(time.monotonic())
+        if len(lat) >= n: done.set()
+    sub = s.declare_subscriber("bench/raw", cb)
+    tok = s.liveliness().declare_token("bench/ready")
+    done.wait(120)
+    json.dump({"lat_ms": lat, "duration_s": times[-1] - times[0] if times else 0}, open(out, "w"))
+    s.close()
+else:
+    s = zenoh.open(make_config("peer", ["tcp/127.0.0.1:0"], [ep]))
+    pub = s.declare_publisher("bench/raw", congestion_control=zenoh.CongestionControl.BLOCK)
+    while not list(s.liveliness().get("bench/ready", timeout=1.0)):
+        time.sleep(0.05)
+    while not pub.matching_status.matching:
+        time.sleep(0.01)
+    time.sleep(0.3)
+    frame = np.random.default_rng(0).integers(0, 255, (size, size, 3), dtype=np.uint8)
+    period = 1.0 / rate if rate else 0.0
+    nxt = time.monotonic()
+    for i in range(n):
+        pub.put(frame.tobytes(), attachment=time.time_ns().to_bytes(8, "little"))
+        if period:
+            nxt += period
+            time.sleep(max(0.0, nxt - time.monotonic()))
+    time.sleep(1.0)
+    s.close()
+'''
+
+
+def raw_run(count: int, rate: float, size: int, tmp: Path) -> dict:
+    from swim_flow.transport import free_port
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    out = tmp / f"raw-{rate}.json"
+    script = tmp / "raw.py"
+    script.write_text(RAW)
+    args = [str(count), str(ROOT), str(rate), str(size), str(out)]
+    sub = subprocess.Popen([sys.executable, str(script), "sub", ep, *args])
+    time.sleep(0.5)
+    pub = subprocess.Popen([sys.executable, str(script), "pub", ep, *args])
+    pub.wait(180)
+    sub.wait(180)
+    return json.loads(out.read_text())
+
+
+def runtime_run(count: int, rate: float, size: int, tmp: Path) -> dict:
+    out = tmp / f"rt-{rate}.json"
+    flow = tmp / "bench.yaml"
+    flow.write_text(textwrap.dedent(f"""
+        name: bench
+        recording: {{enabled: false}}
+        nodes:
+          - id: pub
+            node: {HERE / 'bench_nodes' / 'bench_pub.py'}
+            params: {{rate_hz: {rate}, count: {count}, size: {size}}}
+          - id: sub
+            node: {HERE / 'bench_nodes' / 'bench_sub.py'}
+            params: {{count: {count}, out: "{out}"}}
+            inputs: {{frame: {{source: pub/frame, queue_size: 1000}}}}
+            finishes_run: true
+        """))
+    r = subprocess.run([sys.executable, "-m", "swim_flow.cli", "run", str(flow), "--quiet"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=300)
+    if r.returncode != 0:
+        raise SystemExit(f"runtime benchmark run failed:\n{r.stderr}")
+    return json.loads(out.read_text())
+
+
+def stats(res: dict, size: int) -> dict:
+    lat = np.asarray(res["lat_ms"][5:])  # skip warm-up
+    n = len(res["lat_ms"])
+    dur = res["duration_s"] or float("nan")
+    extra = {}
+    if "lat_transport_ms" in res:
+        extra["p50_transport"] = float(np.percentile(res["lat_transport_ms"][5:], 50))
+    return {**extra, "n": n, "p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)),
+            "fps": (n - 1) / dur, "mb_s": (n - 1) * size * size * 3 / dur / 1e6}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--count", type=int, default=100, help="frames for the 10 Hz case")
+    ap.add_argument("--max-count", type=int, default=1000, help="frames for the max-rate case")
+    ap.add_argument("--size", type=int, default=256)
+    a = ap.parse_args()
+    sys.path.insert(0, str(ROOT))
+    print(f"frames {a.size}x{a.size}x3 uint8 = {a.size * a.size * 3 / 1000:.0f} KB, python {sys.version.split()[0]}, "
+          f"{os.cpu_count()} cpus")
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        rows = []
+        for label, rate, count in (("10 Hz", 10.0, a.count), ("max rate", 0.0, a.max_count)):
+            raw = stats(raw_run(count, rate, a.size, tmp), a.size)
+            rt = stats(runtime_run(count, rate, a.size, tmp), a.size)
+            rows.append((label, raw, rt))
+    print(f"{'case':<10}{'impl':<9}{'n':>6}{'p50 ms':>9}{'p99 ms':>9}{'frames/s':>10}{'MB/s':>8}")
+    for label, raw, rt in rows:
+        for impl, s in (("raw", raw), ("runtime", rt)):
+            print(f"{label:<10}{impl:<9}{s['n']:>6}{s['p50']:>9.3f}{s['p99']:>9.3f}{s['fps']:>10.1f}{s['mb_s']:>8.1f}")
+        if "p50_transport" in rt:
+            print(f"{'':<10}runtime p50 at the transport callback (before the hand-off to the node loop): "
+                  f"{rt['p50_transport']:.3f} ms")
+        print(f"{'':<10}ratio runtime/raw: p50 {rt['p50'] / raw['p50']:.2f}, p99 {rt['p99'] / raw['p99']:.2f}, "
+              f"throughput {rt['fps'] / raw['fps']:.2f}")
+    r10 = rows[0][2]["p50"] / rows[0][1]["p50"]
+    print(f"targets: p50 ratio <= 1.2 at 10 Hz: {'OK' if r10 <= 1.2 else 'MISSED'} ({r10:.2f}); "
+          f"runtime p50 < 1 ms at 10 Hz: {'OK' if rows[0][2]['p50'] < 1 else 'MISSED'} ({rows[0][2]['p50']:.3f} ms)")
+
+
+if __name__ == "__main__":
+    main()
