@@ -33,5 +33,7 @@ def run(node, params: Params) -> None:
                 node.logger.info("received %d messages, finishing", n)
                 return
         elif event.type in ("UPSTREAM_RESTARTED", "UPSTREAM_FAILED", "INPUT_CLOSED"):
-            node.send_output("status", Text(f"{event.type} from {event.upstream} on {event.id}", level="WARN"))
+            text = f"{event.type.value} from {event.upstream} on {event.id}"
+            node.logger.warning(text)
+            node.send_output("status", Text(text, level="WARN"))
     node.logger.info("stopped after %d messages", n)

@@ -18,6 +18,7 @@ class Params:
     height: int = param(48, "frame height in pixels", ge=1, le=8192)
     count: int = param(0, "stop after this many frames (0 = run until stopped)", ge=0)
     square: int = param(8, "side of the moving square in pixels", ge=1)
+    sim_dt: float = param(0.0, "if > 0, stamp frame n with sim_time n * sim_dt (seconds)", ge=0)
 
 
 SPEC = NodeSpec(
@@ -47,10 +48,12 @@ def run(node, params: Params) -> None:
         y = (sent * 2) % max(1, h - s)
         frame = base.copy()
         frame[y:y + s, x:x + s] = 255
-        node.send_output("frame", Image(frame))
-        node.send_output("mean", Array(frame.reshape(-1, 3).mean(axis=0), names=["r", "g", "b"], units="intensity"))
+        sim = sent * params.sim_dt if params.sim_dt > 0 else None
+        node.send_output("frame", Image(frame), sim_time=sim)
+        node.send_output("mean", Array(frame.reshape(-1, 3).mean(axis=0), names=["r", "g", "b"], units="intensity"),
+                         sim_time=sim)
         node.send_output("marker", Points2D(np.array([[(x + s / 2) / w, (y + s / 2) / h]]), frame="normalised",
-                                            labels=["square"]))
+                                            labels=["square"]), sim_time=sim)
         sent += 1
         if params.count and sent >= params.count:
             node.logger.info("sent %d frames, finishing", sent)

@@ -469,10 +469,9 @@ def _apply_overrides(data: dict, overrides: list[str], problems: list[Problem], 
             tp = param_type(spec.params, pname)
         except registry.NodeResolveError:
             pass
-        if tp is str or (tp is not None and "str" in str(tp) and not isinstance(value, (list, dict))):
-            value = raw if tp is str or not isinstance(value, (int, float, bool)) else value
-            if tp is str:
-                value = raw
+        if tp is str or (value is not None and not isinstance(value, (list, dict)) and "str" in str(tp)
+                         and not isinstance(value, str) and "int" not in str(tp) and "float" not in str(tp)):
+            value = raw  # a str parameter keeps the text as written (e.g. --set cam.device=0)
         params = nodes[nid].setdefault("params", {})
         if isinstance(params, dict):
             params[pname] = value

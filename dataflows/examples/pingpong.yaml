@@ -5,7 +5,7 @@ description: Synthetic frames bounced through two echo nodes into a counting sin
 nodes:
   - id: source
     node: frame_source
-    params: {width: 64, height: 48}
+    params: {width: 64, height: 48, sim_dt: 0.05}
     inputs:
       tick: timer/hz/20
   - id: ping

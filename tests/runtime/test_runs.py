@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -29,7 +30,11 @@ def test_pingpong_end_to_end_and_recording_is_complete(tmp_path, run_id):
     in_file = rrd.topic_counts(rec)
     assert in_file == sent  # every message published is in the recording
     assert s["recording"]["counts"] == sent  # and the recorder counted the same
-    assert {"wall_time", "seq"} <= rrd.timelines(rec) and rrd.has_blueprint(rec)
+    assert {"wall_time", "seq", "sim_time"} <= rrd.timelines(rec) and rrd.has_blueprint(rec)
+    viewer = shutil.which("rerun", path=os.path.dirname(sys.executable)) or shutil.which("rerun")
+    if viewer:  # the viewer's own loader accepts the file
+        v = subprocess.run([viewer, "rrd", "verify", str(rec)], capture_output=True, text=True, timeout=60)
+        assert v.returncode == 0, v.stdout + v.stderr
     assert not processes_with(run_id)
 
 
@@ -77,6 +82,9 @@ def test_restart_on_failure_and_downstream_event(tmp_path, run_id):
     s = load_summary(summ)
     assert s["nodes"]["flaky"]["restarts"] == 1
     assert "restarting in 0.10 s (restart 1/2)" in r.stderr
+    assert "[flaky] RuntimeError: deliberate failure after 2 ticks" in r.stderr
+    assert "[sink] WARNING sink: UPSTREAM_RESTARTED from flaky on in" in r.stderr
+    assert "[sink] WARNING sink: INPUT_CLOSED from flaky on in" in r.stderr
     # the sink saw the restart event, then the clean end of stream, and ended the run
     assert s["nodes"]["sink"]["out"]["status"] >= 2
     assert s["nodes"]["sink"]["in"]["in"] == 2 + 4

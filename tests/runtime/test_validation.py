@@ -108,3 +108,26 @@ def test_nodes_and_graph_commands(capsys):
     assert g.startswith("flowchart LR") and "ping -- out → in --> pong" in g
     assert cli.main(["graph", "--format", "dot", "dataflows/examples/pingpong.yaml"]) == 0
     assert '"source" -> "ping"' in capsys.readouterr().out
+
+
+def test_str_override_keeps_text(tmp_path):
+    f = tmp_path / "ok.yaml"
+    f.write_text(GOOD.replace("node: count_sink\n    params: {count: 3}", "node: echo\n    params: {mode: echo}")
+                 .replace("{in: src/frame}", "{in: src/frame}"))
+    assert load(f, ["sink.mode=invert"]).node("sink").params["mode"] == "invert"
+    with pytest.raises(DataflowError, match="must be one of"):
+        load(f, ["sink.mode=7"])
+
+
+def test_broken_plugin_does_not_break_the_cli(monkeypatch, capsys):
+    from importlib import metadata
+
+    good = metadata.EntryPoint("hello", "json:dumps", "swim_flow.commands")  # callable, wrong signature
+    bad = metadata.EntryPoint("broken", "no_such_module_xyz:register", "swim_flow.commands")
+    monkeypatch.setattr(cli.metadata, "entry_points", lambda group: [bad, good])
+    parser, failures = cli.build_parser()
+    assert [n for n, _ in failures] == ["broken", "hello"]
+    assert cli.main(["validate", "dataflows/examples/pingpong.yaml"]) == 0  # others still work
+    assert cli.main(["broken"]) == 1
+    err = capsys.readouterr().err
+    assert "plugin no_such_module_xyz:register could not be loaded" in err and "Traceback" not in err
