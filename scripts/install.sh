@@ -17,4 +17,4 @@ if ! .venv/bin/python -c "import torch" 2>/dev/null; then
 fi
 echo "[install] swim-flow and its dependencies"
 .venv/bin/python -m pip install --quiet -e '.[test]'
-echo "[install] done: $(.venv/bin/swim-flow --version 2>/dev/null || echo 'swim-flow installed')"
+echo "[install] done: .venv/bin/swim-flow is ready"
