@@ -237,7 +237,10 @@ def _broken(name: str, value: str, msg: str) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser, _ = build_parser()
     args = parser.parse_args(argv)
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:  # Ctrl-C outside a run's own handling (e.g. while loading)
+        return 130
 
 
 if __name__ == "__main__":

@@ -52,6 +52,8 @@ class Proc:
     restart_at: float | None = None
     totals_in: dict[str, int] = field(default_factory=dict)
     totals_out: dict[str, int] = field(default_factory=dict)
+    rejected: int = 0  # malformed / wrong-type messages the node dropped
+    dropped: int = 0  # messages dropped on full input queues
     last: dict = field(default_factory=dict)  # latest stats of the current incarnation
     rate_in: float = 0.0
     rate_out: float = 0.0
@@ -148,6 +150,8 @@ class Launcher:
                 p.totals_in[k] = p.totals_in.get(k, 0) + v
             for k, v in p.last.get("out", {}).items():
                 p.totals_out[k] = p.totals_out.get(k, 0) + v
+            p.rejected += int(p.last.get("rejected", 0))
+            p.dropped += int(p.last.get("dropped", 0))
             p.last = {}
 
     # ------------------------------------------------------------------ processes
@@ -385,7 +389,8 @@ class Launcher:
             "run_id": self.run_id, "dataflow": self.df.name, "exit_code": self.exit_code,
             "stop_reason": self.stop_reason,
             "nodes": {p.id: {"state": p.state, "exit_code": p.exit_code, "restarts": p.restarts,
-                             "in": p.totals_in, "out": p.totals_out} for p in self.procs.values()},
+                             "in": p.totals_in, "out": p.totals_out, "rejected": p.rejected,
+                             "dropped": p.dropped} for p in self.procs.values()},
             "recording": None if not self.recording_path else {
                 "path": str(self.recording_path), "counts": self.recorder_counts,
                 "exit_code": self.recorder.returncode if self.recorder else None},

@@ -309,6 +309,8 @@ class Node:
     def close(self, clean: bool) -> None:
         """Say end-of-stream on every output (clean exit only), publish final stats, close Zenoh."""
         self._stopped = True
+        if self.rejected:
+            self.logger.warning("in total %d malformed/wrong-type messages were rejected", self.rejected)
         try:
             if clean:
                 for port, pub in self._pubs.items():
@@ -337,6 +339,9 @@ def main() -> None:
 
     cfg = json.loads(os.environ["SWIM_FLOW_NODE"])
     T.die_with_parent(cfg.get("launcher_pid"))
+    # Zenoh's callback thread needs the GIL to hand a sample over; a short switch interval keeps it
+    # from waiting up to 5 ms (the default) behind the node's main thread under load
+    sys.setswitchinterval(0.001)
     signal.signal(signal.SIGTERM, _sigterm)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the launcher owns Ctrl-C
     logging.basicConfig(level=cfg.get("log_level", "INFO"), stream=sys.stderr,

@@ -167,11 +167,12 @@ def main() -> None:
     logging.basicConfig(level="INFO", stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s")
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     r = Recorder(cfg)
+    # The recorder ignores the nodes' STOP: the launcher SIGTERMs it after the nodes are gone, so
+    # what they send while stopping is still recorded; SIGTERM = drain, flush, write counts, exit.
     signal.signal(signal.SIGTERM, lambda *_: r.stop.set())
     session = T.open_session(cfg["zenoh"])
     run = cfg["run_id"]
     sub = session.declare_subscriber(f"{T.PREFIX}/{run}/*/*", r.on_sample)
-    ctl = session.declare_subscriber(T.ctl_key(run), lambda s: r.stop.set() if _is_stop(s) else None)
     stats_pub = session.declare_publisher(T.stats_key(run, T.RECORDER_ID))
     lv = session.liveliness()
     tokens = [lv.declare_token(T.alive_key(run, T.RECORDER_ID)), lv.declare_token(T.ready_key(run, T.RECORDER_ID))]
@@ -182,14 +183,7 @@ def main() -> None:
         for t in tokens:
             t.undeclare()
         sub.undeclare()
-        ctl.undeclare()
         session.close()
-
-
-def _is_stop(sample: Any) -> bool:
-    # The recorder ignores STOP for nodes: the launcher SIGTERMs it after the nodes are gone,
-    # so messages the nodes send while stopping are still recorded.
-    return False
 
 
 if __name__ == "__main__":

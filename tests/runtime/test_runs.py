@@ -176,6 +176,7 @@ def test_malformed_messages_are_dropped_and_counted(tmp_path, run_id):
     assert r.returncode == 0, r.stderr
     s = load_summary(summ)
     assert s["nodes"]["sink"]["in"]["in"] == 6 and s["nodes"]["sink"]["state"] == "done"
+    assert s["nodes"]["sink"]["rejected"] == 5 * 6  # 4 malformed + 1 wrong type before each valid one
     # logged once per kind, not once per message
     assert r.stderr.count("dropping malformed message on input 'in'") == 1
     assert r.stderr.count("dropping wrong-type message on input 'in'") == 1
@@ -190,7 +191,8 @@ def test_two_launchers_share_one_run_over_an_endpoint(tmp_path, run_id):
     ep = f"tcp/127.0.0.1:{free_port()}"
     common = ["dataflows/examples/pingpong.yaml", "--run-id", run_id, "--quiet"]
     a = subprocess.Popen([sys.executable, "-m", "swim_flow.cli", "run", *common, "--nodes", "source,ping",
-                          "--listen", ep, "--no-record", "--stop-after", "40"], cwd=ROOT,
+                          "--listen", ep, "--no-record", "--stop-after", "60", "--summary", str(tmp_path / "a.json")],
+                         cwd=ROOT,
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         summ = tmp_path / "b.json"
@@ -200,8 +202,11 @@ def test_two_launchers_share_one_run_over_an_endpoint(tmp_path, run_id):
         s = load_summary(summ)
         assert set(s["nodes"]) == {"pong", "sink"}
         assert s["nodes"]["sink"]["state"] == "done" and s["nodes"]["sink"]["in"]["in"] == 15
-    finally:
-        a.send_signal(signal.SIGINT)
+        # B's stop reaches A's nodes too (same run id), so A ends by itself, cleanly
         out, _ = a.communicate(timeout=30)
+    finally:
+        if a.poll() is None:
+            a.kill()
     assert a.returncode == 0, out
+    assert load_summary(tmp_path / "a.json")["stop_reason"] == "all nodes done"
     assert not processes_with(run_id)
