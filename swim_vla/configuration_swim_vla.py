@@ -87,6 +87,12 @@ class DiffusionConfig:
     clip_sample: bool = True
     clip_sample_range: float = 1.0
     set_alpha_to_one: bool = True
+    # Training-side remedies for the conditioning collapse found on tiny batches (docs/policy.md):
+    # K noise draws per item reuse one h_t (the head is cheap), and min-SNR-gamma weighting of the
+    # eps loss removes the near-unlearnable low-noise terms that otherwise swamp the gradient.
+    noise_samples: int = 8
+    loss_weighting: Literal["min_snr", "uniform"] = "min_snr"
+    min_snr_gamma: float = 5.0
 
 
 @dataclass
@@ -189,6 +195,9 @@ class SwimVLAConfig:
             raise ConfigError("diffusion.num_inference_steps must be <= diffusion.num_train_steps")
         if d.clip_sample_range <= 0:
             raise ConfigError("diffusion.clip_sample_range must be > 0")
+        pos("diffusion.noise_samples", d.noise_samples)
+        if d.min_snr_gamma <= 0:
+            raise ConfigError(f"diffusion.min_snr_gamma must be > 0, got {d.min_snr_gamma}")
         if self.vsp.weight < 0:
             raise ConfigError(f"vsp.weight must be >= 0, got {self.vsp.weight}")
         pos("vsp.hidden_size", self.vsp.hidden_size)

@@ -56,6 +56,18 @@ class DDIMScheduler:
             ab = ab.unsqueeze(-1)
         return (ab.sqrt() * x0.float() + (1 - ab).sqrt() * noise.float()).to(x0.dtype)
 
+    def loss_weights(self, t: torch.Tensor, gamma: Optional[float]) -> torch.Tensor:
+        """Per-sample eps-loss weight: min(SNR_t, gamma) / SNR_t (Hang et al. 2023), or 1 if gamma is None.
+
+        For eps-prediction this equals 1 at high noise and SNR-proportionally less at low noise, where
+        predicting eps needs x0 to ~1% and the loss is large, noisy and tells the model nothing about
+        the condition."""
+        if gamma is None:
+            return torch.ones(t.shape, dtype=torch.float32, device=t.device)
+        ab = self.alphas_cumprod.to(t.device)[t].float()
+        snr = ab / (1 - ab)
+        return snr.clamp(max=gamma) / snr
+
     def step(self, eps: torch.Tensor, t: int, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """One deterministic DDIM step (eta=0); returns (x_prev, predicted clipped x0)."""
         eps = eps.float()

@@ -243,11 +243,17 @@ class SwimVLAModel(nn.Module):
         m = action_mask.float()[..., None]
         denom = (m.sum() * actions.shape[-1]).clamp(min=1.0)
         if self.cfg.head.kind == "diffusion":
-            noise = torch.randn_like(actions, dtype=torch.float32)
-            n = torch.randint(0, self.scheduler.num_train_steps, (actions.shape[0],), device=actions.device)
-            noisy = self.scheduler.add_noise(actions.float(), noise, n)
-            eps = self.head(noisy, n, self.head.condition(h))
-            act_loss = (((eps.float() - noise) ** 2) * m).sum() / denom
+            dc = self.cfg.diffusion
+            K = dc.noise_samples  # K (n, eps) draws per item share one h_t: only the small head repeats
+            cond = self.head.condition(h).repeat(K, 1)
+            a0 = actions.float().repeat(K, 1, 1)
+            mk = m.repeat(K, 1, 1)
+            noise = torch.randn_like(a0)
+            n = torch.randint(0, self.scheduler.num_train_steps, (a0.shape[0],), device=actions.device)
+            eps = self.head(self.scheduler.add_noise(a0, noise, n), n, cond)
+            w = self.scheduler.loss_weights(n, dc.min_snr_gamma if dc.loss_weighting == "min_snr" else None)
+            per_item = (((eps.float() - noise) ** 2) * mk).sum(dim=(1, 2))
+            act_loss = (per_item * w).sum() / (denom * K)
         else:
             pred = self.head(h)
             act_loss = ((pred.float() - actions.float()).abs() * m).sum() / denom

@@ -40,6 +40,9 @@ diffusion:
   clip_sample: true
   clip_sample_range: 1.0
   set_alpha_to_one: true
+  noise_samples: 8
+  loss_weighting: min_snr
+  min_snr_gamma: 5.0
 vsp:
   weight: 0.15
   hidden_size: 512

@@ -36,38 +36,60 @@ def _fit(cfg, ds, steps, lr=2e-3):
     return model, norms, b, hist
 
 
+def _chunk_errors(model, b, seed=0):
+    """Masked mean |error| (normalised units) of the predicted chunks, and of the batch-mean chunk."""
+    a, _ = model.predict_normalized(b["images"], b["instructions"], b["tendons"], torch.Generator().manual_seed(seed))
+    m = b["action_mask"][..., None].float()
+    err = float(((a - b["actions"]).abs() * m).sum() / (m.sum() * 2))
+    mean = (b["actions"] * m).sum(0) / m.sum(0).clamp(min=1)
+    base = float(((mean - b["actions"]).abs() * m).sum() / (m.sum() * 2))
+    return err, base
+
+
 @pytest.mark.parametrize("method", METHODS)
 def test_each_method_overfits_tiny_batch(method):
+    """Every method must reproduce each training sample's chunk from its own condition. For the
+    diffusion head that means DDIM samples, not just a falling noise loss: an unconditional
+    model also lowers the eps loss while sampling other samples' chunks (see docs/policy.md)."""
     cfg = tiny_config(method)
     assert cfg.method == {"swim_vla": "SWIM-VLA", "swim_vla_no_vsp": "SWIM-VLA w/o VSP",
                           "swim_vla_no_diffusion": "SWIM-VLA w/o diffusion", "openvla_oft": "OpenVLA-OFT"}[method]
     ds = SyntheticDemoDataset(4, seed=3)
-    model, norms, b, hist = _fit(cfg, ds, 200)
+    model, norms, b, hist = _fit(cfg, ds, 400)
     first = np.mean([h["action_loss"] for h in hist[:5]])
     last = np.mean([h["action_loss"] for h in hist[-10:]])
+    assert last < 0.1 * first, (first, last)
     model.eval()
-    a, _ = model.predict_normalized(b["images"], b["instructions"], b["tendons"], torch.Generator().manual_seed(0))
-    m = b["action_mask"][..., None].float()
-    err = ((a - b["actions"]).abs() * m).sum() / (m.sum() * 2)
-    if cfg.head.kind == "diffusion":
-        assert last < 0.3 * first and last < 0.3, (first, last)  # eps-loss is noisy (random n)
-    else:
-        assert last < 0.1 * first and last < 0.08, (first, last)
-    if cfg.head.kind == "l1":  # deterministic heads reproduce the batch; diffusion sampling: slow test below
-        assert err < 0.15, f"predicted chunk error {err:.3f} (normalised units)"
+    base = None
+    for seed in (0, 1):  # two independent DDIM draws (identical for the L1 heads)
+        err, base = _chunk_errors(model, b, seed)
+        assert err < 0.1 and err < 0.4 * base, f"seed {seed}: chunk error {err:.3f}, batch-mean baseline {base:.3f}"
+    assert base > 0.2  # the batch really has distinct chunks to tell apart
     assert ("vsp_loss" in hist[0]) == cfg.use_vsp
 
 
 @pytest.mark.slow
-def test_diffusion_samples_reproduce_overfit_batch():
+def test_diffusion_samples_reproduce_overfit_batch_longer_wider():
     cfg = tiny_config("swim_vla_no_vsp", **{"head.hidden_size": 256})
     ds = SyntheticDemoDataset(4, seed=3)
     model, _, b, _ = _fit(cfg, ds, 1500, lr=1e-3)
     model.eval()
-    a, _ = model.predict_normalized(b["images"], b["instructions"], b["tendons"], torch.Generator().manual_seed(0))
-    m = b["action_mask"][..., None].float()
-    err = ((a - b["actions"]).abs() * m).sum() / (m.sum() * 2)
-    assert err < 0.15, f"DDIM-sampled chunk error {err:.3f} (normalised units)"
+    err, base = _chunk_errors(model, b)
+    assert err < 0.05 and err < 0.2 * base, f"DDIM-sampled chunk error {err:.3f} (batch-mean {base:.3f})"
+
+
+@pytest.mark.slow
+def test_uniform_eps_loss_single_draw_collapses_conditioning():
+    """The diagnosed failure, kept as a regression guard on the diagnosis: with the old training
+    (uniform eps loss, one noise draw per item) the condition collapses and samples are no better
+    than the batch mean. If this starts passing the other way, docs/policy.md needs revisiting."""
+    cfg = tiny_config("swim_vla_no_vsp", **{"head.hidden_size": 256, "diffusion.noise_samples": 1,
+                                             "diffusion.loss_weighting": "uniform"})
+    ds = SyntheticDemoDataset(4, seed=3)
+    model, _, b, _ = _fit(cfg, ds, 600, lr=1e-3)
+    model.eval()
+    err, base = _chunk_errors(model, b)
+    assert err > base, (err, base)
 
 
 def test_vsp_head_learns_anchors():
