@@ -14,7 +14,7 @@ from swim_vla.policy import Policy, PolicyInputError
 from swim_vla.synthetic import SyntheticDemoDataset
 from swim_vla.train import _batch_to, collate
 
-from conftest import tiny_config
+from policy_helpers import tiny_config
 
 METHODS = ["swim_vla", "swim_vla_no_vsp", "swim_vla_no_diffusion", "openvla_oft"]
 

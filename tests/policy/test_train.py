@@ -18,7 +18,7 @@ from swim_vla.policy import Policy
 from swim_vla.synthetic import SyntheticDemoDataset
 from swim_vla.train import _batch_to, collate, train
 
-from conftest import tiny_config
+from policy_helpers import tiny_config
 
 
 def test_train_writes_outputs_and_resumes(tmp_path):
