@@ -4,12 +4,22 @@ The body curls from the tip, so whether the distal loop closes *around* an ancho
 not onto its near face) depends on where the loop is when the tip first meets it: the swing away
 from the target, a small pre-curl, the ramp speed and its peak move that moment. The quasi-static
 map gives the net torque at which the free body first touches the target; ramp peaks are sampled
-from there up to the drive limit. Parameters x in [0, 1]^8:
+from there up to the drive limit.
+
+Release and re-wrap: on non-convex or cornered targets (pentagram points, prism corners) the thin
+tip catches on the outline and the wrap stalls at ~270-280 deg however hard the drive pulls
+(measured on stars: the best of 150 single-ramp rollouts stopped at 278 deg). Dropping the
+active drive for a few steps lets the caught tip spring free while the loop stays round the
+target; pulling again then winds it on past the catch (on the same star 300 deg, in 10 of 12
+release level / duration / rate variants). So most profiles append a release to a sampled
+fraction of the peak and a second ramp to the drive limit. Parameters x in [0, 1]^12:
 
     x0 swing amplitude (passive drive, 40 % of samples none)  x1 swing/pre-curl steps 2..8
     x2 pre-curl on the active drive (50 % none)               x3 ramp speed (log 1..30 mN m/step)
     x4 ramp peak (contact torque .. torque_max)               x5 co-contraction (30 % none)
     x6 onset delay 0..4 steps                                 x7 ramp shape exponent 0.6..1.8
+    x8 release (25 % none)                                    x9 release level 0..70 % of peak
+    x10 release steps 1..5                                    x11 re-wrap speed (log 4..20 mN m/step)
 
 Rollouts stop early at a wrap that survives a 3-step hold (``search.rollout``).
 """
@@ -27,6 +37,8 @@ from swim_demos.experts.search import SearchConfig, gated, ramp, run_search, two
 
 MAX_RAMP_STEPS = 40
 TAIL_STEPS = 4
+#: Fraction of profiles without the release / re-wrap phase (gate on x8).
+RELEASE_GATE = 0.25
 
 
 @dataclass
@@ -36,7 +48,7 @@ class GraspProfiles:
     side: float
     tau_contact: float
     tmax: float
-    dim: int = 8
+    dim: int = 12
 
     def build(self, x: np.ndarray) -> np.ndarray:
         swing_amp = 0.08 * gated(x[0], 0.4)
@@ -58,6 +70,14 @@ class GraspProfiles:
         pas.append(co * np.minimum(1.0, np.arange(1, steps + 1) / 5.0))  # release swing, build co
         act.append(np.full(TAIL_STEPS, peak))
         pas.append(np.full(TAIL_STEPS, co))
+        if x[8] >= RELEASE_GATE:  # release the caught tip, then wind on to the drive limit
+            low = 0.7 * x[9] * peak
+            act.append(np.full(1 + int(round(4 * x[10])), low))
+            rerate = math.exp(math.log(0.004) + x[11] * (math.log(0.02) - math.log(0.004)))
+            up = int(np.clip(math.ceil((self.tmax - low) / rerate), 1, MAX_RAMP_STEPS))
+            act.append(ramp(self.tmax, up, 1.0, low))
+            act.append(np.full(TAIL_STEPS, self.tmax))
+            pas.append(np.full(len(act[-3]) + up + TAIL_STEPS, co))
         seq = two_channel(np.concatenate(act), np.concatenate(pas), self.side)
         return np.clip(seq, 0.0, self.tmax)
 
@@ -72,7 +92,7 @@ class GraspingExpert:
 
     task = Task.GRASPING
 
-    def __init__(self, config: SearchConfig = SearchConfig(max_rollouts=110)):
+    def __init__(self, config: SearchConfig = SearchConfig(max_rollouts=120, lift_clip=True)):
         self.config = config.validate()
         self.last_search: SearchStats | None = None
 

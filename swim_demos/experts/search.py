@@ -46,6 +46,10 @@ class SearchConfig:
     cocontraction_steps: tuple[float, ...] = (0.012, 0.024, 0.036)  # N m added to both drives
     early_stop: bool = True
     hold: int = 3  # steps the success must survive (early stop)
+    #: Co-contraction variants whose lifted drive would pass torque_max are clipped there (and
+    #: verified like every candidate) instead of dropped. Grasp ramps end at the drive limit, so
+    #: without this a success near the limit has no co-contraction variants at all.
+    lift_clip: bool = False
 
     def validate(self) -> "SearchConfig":
         for name in ("batch", "max_rollouts", "hold"):
@@ -67,9 +71,12 @@ class Candidate:
     origin: str = "sample"
 
 
-def _lift(seq: np.ndarray, delta: float, tmax: float) -> np.ndarray | None:
-    """Both drives + delta (None if that leaves the range: the net moment would change)."""
+def _lift(seq: np.ndarray, delta: float, tmax: float, clip: bool = False) -> np.ndarray | None:
+    """Both drives + delta (None if that leaves the range: the net moment would change), or
+    clipped to ``tmax`` with ``clip`` (the moment then drops a little where a drive saturates)."""
     out = np.asarray(seq, np.float64) + delta
+    if clip:
+        return np.minimum(out, tmax)
     return None if out.max() > tmax + 1e-12 else out
 
 
@@ -140,7 +147,7 @@ def run_search(spec: Any, family: ProfileFamily, rng: np.random.Generator, n: in
                     continue
                 lifted.add(i)
                 for d in cfg.cocontraction_steps:
-                    seq = _lift(c.accepted, d, tmax)
+                    seq = _lift(c.accepted, d, tmax, cfg.lift_clip)
                     if seq is not None:
                         batch.append(Candidate(None, seq, origin="cocontraction"))
                 break
