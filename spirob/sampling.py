@@ -114,11 +114,19 @@ class GraspRegion:
 
     A one-tendon curl rolls the body up from the tip; the centre of its innermost loop (the
     "eye") travels from about (0.27, 0.14) m at 10 % torque to (0.13, 0.13) m at 30 %. A target
-    wraps when the eye passes over it while the loop is still larger than the target. Simulated
-    torque ramps on the default model (docs/tasks.md) wrap a 16..24 mm cylinder past the grasp
-    threshold at range 0.24..0.31 m and bearing 8..33 deg, on either side (left tendon for +y,
-    right for -y). Sizes are circumradii: larger targets do not fit in the 25-degree-limited
-    distal loops (a 30 mm cylinder never got past ~215 deg).
+    wraps when the eye passes over it while the loop is still larger than the target. Sampled:
+    bearing 10..32 deg on either side (left tendon for +y, right for -y), circumradius 15..24 mm,
+    and a 25 mm range band whose centre moves in with size (``range_bounds``): 0.292..0.317 m at
+    15 mm, 0.284..0.309 at 18, 0.276..0.301 at 21, 0.267..0.292 m at 24 mm (envelope
+    0.264..0.319 m = 0.62..0.75 L). Larger targets do not fit in
+    the 25-degree-limited distal loops (a 30 mm cylinder never got past ~215 deg).
+
+    Measured per shape (grasping expert, 40 rollouts per cell, bearing 20 deg): pentagrams wrap
+    in about the same size-dependent band as cylinders (15 mm at 0.30..0.34 m, 19 mm at
+    0.26..0.30, 24 mm at 0.26..0.28) but the best wraps stop at ~275..280 deg measured (the
+    loop rides on the star's points; visually an honest ~280 deg wrap), so only part of each
+    band passes; rectangular prisms (aspect 0.8) reach 250..313 deg with few passes in the band.
+    See docs/tasks.md for the per-shape expert figures.
     """
 
     range_frac: tuple[float, float] = (0.62, 0.75)  # envelope over all sizes (see range_bounds)
@@ -132,6 +140,19 @@ class GraspRegion:
     range_centre_frac: float = 0.718  # band centre at size[0], fraction of L
     range_slope_frac: float = -6.59  # band centre shift per metre of size above size[0]
     range_half_frac: float = 0.0294  # band half-width (+-12.5 mm)
+
+    #: Rectangular-prism targets: near-square and small. The distal loop is round (its joints
+    #: sit at their 25 deg stops), so round a box it touches the corners and stands off the
+    #: faces' middles by about R (1 - sin(atan(aspect))) (R = circumradius): 0.38 R at aspect
+    #: 0.8, 0.33 R at 0.9. Beyond ~6 mm that gap breaks the 8 mm hug band of the grasp check and
+    #: the wrap is measured short of 290 deg. Measured (expert, 60 rollouts, first train boxes):
+    #: aspect 0.8 wrapped 0/2 (15 and 18 mm), aspect 0.9 wrapped 15 and 18 mm but not 24 mm.
+    rect_aspect: tuple[float, float] = (0.85, 0.95)
+    rect_size: tuple[float, float] = (0.015, 0.020)
+
+    def size_bounds(self, shape: Shape) -> tuple[float, float]:
+        """Circumradius band (m) sampled for a target of ``shape``."""
+        return self.rect_size if shape is Shape.RECTANGULAR_PRISM else self.size
 
     def range_bounds(self, size: float) -> tuple[float, float]:
         """Range band (fractions of L) sampled for a target of circumradius ``size``."""
@@ -268,9 +289,10 @@ def _sample_packing(rng: np.random.Generator, split: str, index: int, phrasing: 
 
 # ----- reaching / grasping ------------------------------------------------------------------
 def _random_object(
-    rng: np.random.Generator, shape: Shape, colour: Colour, x: float, y: float, size: float, role: Role
+    rng: np.random.Generator, shape: Shape, colour: Colour, x: float, y: float, size: float, role: Role,
+    aspect_range: tuple[float, float] = RECT_ASPECT,
 ) -> ObjectSpec:
-    aspect = round(float(rng.uniform(*RECT_ASPECT)), 3) if shape is Shape.RECTANGULAR_PRISM else 0.6
+    aspect = round(float(rng.uniform(*aspect_range)), 3) if shape is Shape.RECTANGULAR_PRISM else 0.6
     return ObjectSpec(
         shape=shape,
         colour=colour,
@@ -285,11 +307,11 @@ def _random_object(
     )
 
 
-def _target_xy(task: Task, rng: np.random.Generator) -> tuple[float, float, float]:
+def _target_xy(task: Task, rng: np.random.Generator, shape: Shape) -> tuple[float, float, float]:
     side = 1.0 if rng.random() < 0.5 else -1.0
     length = body_length()
     reg = GRASP_REGION if task is Task.GRASPING else REACH_REGION
-    size = rng.uniform(*reg.size)
+    size = rng.uniform(*(reg.size_bounds(shape) if isinstance(reg, GraspRegion) else reg.size))
     rho_frac = rng.uniform(*(reg.range_bounds(size) if isinstance(reg, GraspRegion) else reg.range_frac))
     rho = length * rho_frac
     top = reg.max_bearing(rho_frac) if isinstance(reg, ReachRegion) else reg.bearing_deg[1]
@@ -332,8 +354,9 @@ def _sample_object_scene(
     shapes, colours = list(Shape), list(Colour)
     for _ in range(MAX_TRIES):
         shape, colour = shapes[rng.integers(len(shapes))], colours[rng.integers(len(colours))]
-        x, y, size = _target_xy(task, rng)
-        target = _random_object(rng, shape, colour, x, y, size, Role.TARGET)
+        x, y, size = _target_xy(task, rng, shape)
+        aspects = GRASP_REGION.rect_aspect if task is Task.GRASPING else RECT_ASPECT
+        target = _random_object(rng, shape, colour, x, y, size, Role.TARGET, aspects)
         probe = SceneSpec(task=task, instruction="probe", objects=(target,))
         if not _valid(probe) or split_of_cell(task, condition_key(probe)) != split:
             continue
