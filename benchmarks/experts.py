@@ -43,12 +43,32 @@ def run(task: str, split: str, n_cond: int | None, n_per: int) -> dict:
             "rollouts": rollouts, "accepted": accepted, "seconds": secs}
 
 
+def _per_shape(task: str, split: str, r: dict) -> str:
+    """Planned / total and mean search seconds per target shape (reaching/grasping only)."""
+    from spirob.sampling import sample_conditions
+
+    specs = sample_conditions(task, split, n=r["conditions"])
+    if not specs or specs[0].target is None:
+        return ""
+    failed = set(r["failed"])
+    rows: dict[str, list] = {}
+    for spec, sec in zip(specs, r["seconds"]):
+        row = rows.setdefault(spec.target.shape.value, [0, 0, 0.0])
+        row[0] += spec.condition_id not in failed
+        row[1] += 1
+        row[2] += sec
+    return "          per shape: " + ", ".join(
+        f"{k} {a}/{n} ({t / n:.1f} s)" for k, (a, n, t) in sorted(rows.items()))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--task", action="append", default=None)
     ap.add_argument("--conditions", type=int, default=None, help="train conditions per task (default all)")
     ap.add_argument("--test", type=int, default=None, help="test conditions per task (default all, 0 = skip)")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--skip-train", action="store_true",
+                    help="only the test-split success rate (run it beside a train-only run on a 2nd core)")
     ap.add_argument("--render-seconds-per-traj", type=float, default=0.25)
     args = ap.parse_args()
     import torch  # noqa: F401  (only to cap threads if present)
@@ -59,6 +79,12 @@ def main() -> None:
     tasks = args.task or ["packing", "reaching", "grasping"]
     total_projection = 0.0
     for task in tasks:
+        if args.skip_train:
+            t = run(task, "test", args.test, 1)
+            print(f"{task:9s} test : expert success {t['ok']}/{t['conditions']} = "
+                  f"{t['ok'] / max(1, t['conditions']):.2f} ({np.mean(t['seconds']):.2f} s/condition)")
+            print(_per_shape(task, "test", t))
+            continue
         r = run(task, "train", args.conditions, 4)
         s = np.array(r["seconds"])
         full = default_count(task, "train")
@@ -71,11 +97,13 @@ def main() -> None:
               f"{args.workers} workers, incl. render): {proj / 60:.1f} min")
         if r["failed"]:
             print(f"          failed: {', '.join(r['failed'])}")
+        print(_per_shape(task, "train", r))
         if args.test != 0:
             t = run(task, "test", args.test, 1)
             print(f"{task:9s} test : expert success {t['ok']}/{t['conditions']} = "
                   f"{t['ok'] / max(1, t['conditions']):.2f} "
                   f"({np.mean(t['seconds']):.2f} s/condition)")
+            print(_per_shape(task, "test", t))
     print(f"projected full default dataset: {total_projection / 60:.1f} min")
 
 

@@ -146,13 +146,19 @@ class GraspRegion:
     #: faces' middles by about R (1 - sin(atan(aspect))) (R = circumradius): 0.38 R at aspect
     #: 0.8, 0.33 R at 0.9. Beyond ~6 mm that gap breaks the 8 mm hug band of the grasp check and
     #: the wrap is measured short of 290 deg. Measured (expert, 60 rollouts, first train boxes):
-    #: aspect 0.8 wrapped 0/2 (15 and 18 mm), aspect 0.9 wrapped 15 and 18 mm but not 24 mm.
+    #: aspect 0.8 wrapped 0/2 (15 and 18 mm), aspect 0.9 wrapped 15 and 18 mm but not 24 mm;
+    #: a 19 mm box at aspect 0.93 stalls at 283-286 deg (face gap 6.2 mm), so boxes stop at 18 mm.
     rect_aspect: tuple[float, float] = (0.85, 0.95)
-    rect_size: tuple[float, float] = (0.015, 0.020)
+    rect_size: tuple[float, float] = (0.015, 0.018)
+    #: Pentagrams: the star's points hold the loop off its valleys and the thin tip catches on
+    #: them; 22-23 mm stars wrapped 2 of 3 at the band's near edge, 24 mm ones 2 of 4 grid cells.
+    star_size: tuple[float, float] = (0.015, 0.022)
 
     def size_bounds(self, shape: Shape) -> tuple[float, float]:
         """Circumradius band (m) sampled for a target of ``shape``."""
-        return self.rect_size if shape is Shape.RECTANGULAR_PRISM else self.size
+        if shape is Shape.RECTANGULAR_PRISM:
+            return self.rect_size
+        return self.star_size if shape is Shape.PENTAGRAM else self.size
 
     def range_bounds(self, size: float) -> tuple[float, float]:
         """Range band (fractions of L) sampled for a target of circumradius ``size``."""
