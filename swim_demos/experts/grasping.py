@@ -88,7 +88,11 @@ def grasp_score(res) -> float:
 
 
 class GraspingExpert:
-    """``Expert`` for grasping (see module docstring)."""
+    """``Expert`` for grasping (see module docstring).
+
+    Budget: 120 rollouts (early-stopped at a held wrap); co-contraction variants of a success are
+    clipped at the drive limit (``SearchConfig.lift_clip``) because most grasp profiles end there.
+    """
 
     task = Task.GRASPING
 

@@ -132,6 +132,10 @@ def run_search(spec: Any, family: ProfileFamily, rng: np.random.Generator, n: in
     env = sim.physics_env()
     tmin, tmax = sim.torque_range(env)
     thr = min_distance(tmax, tmin)
+    # sequences are returned as float32: clip to the largest float32 inside the range, or a
+    # command at exactly torque_max (0.15 -> 0.15000001) fails the env's range check on replay
+    top32 = np.float32(tmax)
+    top = float(top32) if float(top32) <= tmax else float(np.nextafter(top32, np.float32(tmin)))
     mean, std = np.full(family.dim, 0.5), np.full(family.dim, 0.5)
     history: list[Candidate] = []
     pool: list[Candidate] = []
@@ -147,7 +151,7 @@ def run_search(spec: Any, family: ProfileFamily, rng: np.random.Generator, n: in
                     continue
                 lifted.add(i)
                 for d in cfg.cocontraction_steps:
-                    seq = _lift(c.accepted, d, tmax, cfg.lift_clip)
+                    seq = _lift(c.accepted, d, top, cfg.lift_clip)
                     if seq is not None:
                         batch.append(Candidate(None, seq, origin="cocontraction"))
                 break
@@ -167,7 +171,7 @@ def run_search(spec: Any, family: ProfileFamily, rng: np.random.Generator, n: in
         for c in batch:
             if stats.rollouts >= cfg.max_rollouts:
                 break
-            c.commands = np.clip(c.commands, tmin, tmax)
+            c.commands = np.clip(c.commands, tmin, top)
             stats.rollouts += 1
             c.accepted, c.score = rollout(env, spec, c.commands, score_fn, cfg.early_stop, cfg.hold, check)
             best_score = max(best_score, c.score)
