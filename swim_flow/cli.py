@@ -235,11 +235,11 @@ def _broken(name: str, value: str, msg: str) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser, _ = build_parser()
-    args = parser.parse_args(argv)
     try:
+        parser, _ = build_parser()  # plugin imports can take a while: Ctrl-C here exits cleanly too
+        args = parser.parse_args(argv)
         return int(args.func(args) or 0)
-    except KeyboardInterrupt:  # Ctrl-C outside a run's own handling (e.g. while loading)
+    except KeyboardInterrupt:  # Ctrl-C outside a run's own handling (loading, validating)
         return 130
 
 

@@ -3,6 +3,13 @@
 Stop sequence: STOP on the control key -> grace period -> SIGTERM (process group) -> SIGKILL.
 Children set PR_SET_PDEATHSIG themselves and run in their own process group, so nothing is
 orphaned even when the launcher is SIGKILLed.
+
+Signals: from the moment ``run`` starts until the process exits, SIGINT/SIGTERM never meet
+Python's default handlers (a Ctrl-C there used to kill the launcher with -SIGINT while it was
+exiting). During start-up a stop is noticed within ~50 ms (not after the ready timeout); a second
+Ctrl-C skips the nodes' grace period. Once the run has stopped (nodes gone, recording and
+summary written) SIGINT/SIGTERM are ignored while the process exits: Python's finalisation puts
+back SIG_DFL for signals that have Python handlers, so only SIG_IGN survives until the end.
 """
 
 from __future__ import annotations
@@ -40,6 +47,9 @@ class RunOptions:
     summary: str | None = None
     status_every: float = 2.0
     out: TextIO = field(default_factory=lambda: sys.stderr)
+    # embedding in a larger program: put the caller's SIGINT/SIGTERM handlers back after the run
+    # (the CLI does not: a signal between the end of the run and process exit must not kill it)
+    restore_signals: bool = False
 
 
 @dataclass
@@ -83,6 +93,9 @@ class Launcher:
         self._ready: set[str] = set()
         self._ready_cond = threading.Condition()
         self._stats_lock = threading.Lock()
+        self._signals: list[int] = []  # signals received (handler appends; main loop acts)
+        self._hurry = threading.Event()  # second Ctrl-C: skip the nodes' grace period
+        self._started_run = False  # all nodes were ready and the run was started
 
     # ------------------------------------------------------------------ output
     def say(self, line: str) -> None:
@@ -212,38 +225,57 @@ class Launcher:
         threading.Thread(target=self._forward, args=("recorder", self.recorder.stdout, self._rec_tail), daemon=True).start()
 
     def _wait_ready(self, names: set[str], timeout: float, procs_to_watch: list[subprocess.Popen]) -> set[str]:
+        """Wait until ``names`` are ready; give up early on a stop signal or a dead process."""
         deadline = time.monotonic() + timeout
         with self._ready_cond:
             while not names <= self._ready:
-                if time.monotonic() > deadline or any(pp.poll() is not None for pp in procs_to_watch):
+                if (self._signals or time.monotonic() > deadline
+                        or any(pp.poll() is not None for pp in procs_to_watch)):
                     break
                 self._ready_cond.wait(0.05)
             return names - self._ready
 
+    # ------------------------------------------------------------------ signals
+    def _on_signal(self, signum: int, frame: Any) -> None:
+        if self._signals and signum == signal.SIGINT and not self._hurry.is_set():
+            self._hurry.set()
+            try:
+                self.say("swim-flow: second Ctrl-C: terminating the nodes now")
+            except Exception:  # never let output trouble escape a signal handler
+                pass
+        self._signals.append(signum)
+
+    def _signal_reason(self, during_startup: bool = False) -> str:
+        why = {signal.SIGINT: "Ctrl-C", signal.SIGTERM: "SIGTERM"}.get(self._signals[0], "signal")
+        return why + (" during start-up" if during_startup else "")
+
     # ------------------------------------------------------------------ main loop
     def run(self) -> int:
         """Run the dataflow; returns the process exit code (0 ok, 1 node failure)."""
-        stop_signal: list[int] = []
-
-        def on_signal(signum: int, frame: Any) -> None:
-            stop_signal.append(signum)
-
-        old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-        self._open()
+        old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
-            if self.recording_path:
+            self._open()
+            if self.recording_path and not self._signals:
                 self._start_recorder()
                 # the recorder says alive (subscribed) and ready; nodes wait for its alive token
                 missing = self._wait_ready({T.RECORDER_ID}, self.df.stop.ready_timeout_s, [self.recorder])
+                if self._signals:
+                    self.stop_reason = self._signal_reason(during_startup=True)
+                    return self.exit_code
                 if missing:
                     self.say("swim-flow: the recorder did not become ready:\n" + "\n".join(self._rec_tail[-20:]))
                     self.exit_code = 1
                     return self.exit_code
             for nid in self.procs:
+                if self._signals:
+                    break
                 self._start_node(nid)
             t0 = time.monotonic()
             missing = self._wait_ready(set(self.procs), self.df.stop.ready_timeout_s,
                                        [p.popen for p in self.procs.values() if p.popen])
+            if self._signals:
+                self.stop_reason = self._signal_reason(during_startup=True)
+                return self.exit_code
             if missing:
                 dead = [p.id for p in self.procs.values() if p.popen and p.popen.poll() is not None]
                 if not dead:
@@ -251,20 +283,24 @@ class Launcher:
                     self.exit_code = 1
                     return self.exit_code
             self._started_token = self.session.liveliness().declare_token(T.started_key(self.run_id))
+            self._started_run = True
             for p in self.procs.values():
                 if p.state == "starting":
                     p.state = "running"
             if not self.opts.quiet:
                 self.say(f"swim-flow: run {self.run_id} started ({len(self.procs)} nodes, ready in "
                          f"{time.monotonic() - t0:.2f} s)" + (f", recording to {self.recording_path}" if self.recording_path else ""))
-            self._loop(stop_signal)
+            self._loop()
         finally:
-            self._shutdown()
-            for s, h in old.items():
-                signal.signal(s, h)
+            try:
+                self._shutdown()
+            finally:
+                # the run's outcome is final now; a late Ctrl-C must not turn it into -SIGINT
+                for s, h in old.items():
+                    signal.signal(s, h if self.opts.restore_signals else signal.SIG_IGN)
         return self.exit_code
 
-    def _loop(self, stop_signal: list[int]) -> None:
+    def _loop(self) -> None:
         start = time.monotonic()
         next_status = start + self.opts.status_every
         for p in self.procs.values():
@@ -272,8 +308,8 @@ class Launcher:
         finishing = {n.id for n in self.local if n.finishes_run}
         while True:
             now = time.monotonic()
-            if stop_signal:
-                self.stop_reason = {signal.SIGINT: "Ctrl-C", signal.SIGTERM: "SIGTERM"}.get(stop_signal[0], "signal")
+            if self._signals:
+                self.stop_reason = self._signal_reason()
                 return
             if self.opts.stop_after is not None and now - start >= self.opts.stop_after:
                 self.stop_reason = f"--stop-after {self.opts.stop_after:g} s"
@@ -350,7 +386,9 @@ class Launcher:
                 self.ctl.put(msgpack.packb({"cmd": "stop"}))
             except Exception:
                 pass
-            self._escalate([p.popen for p in live], self.df.stop.grace_s)
+            # before the start no node code has run (nodes wait for @started), so no long grace
+            grace = self.df.stop.grace_s if self._started_run else min(self.df.stop.grace_s, 0.5)
+            self._escalate([p.popen for p in live], grace, hurry=True)
         for p in self.procs.values():
             if p.reader:
                 p.reader.join(timeout=2)
@@ -368,8 +406,13 @@ class Launcher:
         except Exception:
             pass
 
-    def _escalate(self, procs: list[subprocess.Popen], grace: float, term_wait: float = 2.0) -> None:
-        """Wait ``grace`` for exit, then SIGTERM the process groups, then SIGKILL."""
+    def _escalate(self, procs: list[subprocess.Popen], grace: float, term_wait: float = 2.0,
+                  hurry: bool = False) -> None:
+        """Wait ``grace`` for exit, then SIGTERM the process groups, then SIGKILL.
+
+        ``hurry``: a second Ctrl-C cuts the grace period short (not used for the recorder, whose
+        SIGTERM drain is what puts the last messages into the file).
+        """
         for sig, wait in ((None, grace), (signal.SIGTERM, term_wait), (signal.SIGKILL, 2.0)):
             alive = [p for p in procs if p.poll() is None]
             if not alive:
@@ -382,6 +425,8 @@ class Launcher:
                         pass
             deadline = time.monotonic() + wait
             while time.monotonic() < deadline and any(p.poll() is None for p in alive):
+                if hurry and sig is None and self._hurry.is_set():
+                    break
                 time.sleep(0.02)
 
     def summary(self) -> dict:

@@ -83,6 +83,7 @@ class Node:
         self._seq = {p: 0 for p in self._outputs}
         self._timers: list[threading.Thread] = []
         self._started = threading.Event()
+        self._stop_seen = threading.Event()  # STOP arrived (also before the run started)
         self._alive: set[str] = set()
         self._alive_cond = threading.Condition()
         self._finished_cleanly = False
@@ -106,7 +107,7 @@ class Node:
         self._subs.append(self._session.declare_subscriber(T.ctl_key(self.run_id), self._on_ctl))
         lv = self._session.liveliness()
         self._subs.append(lv.declare_subscriber(T.alive_key(self.run_id), self._on_alive, history=True))
-        self._subs.append(lv.declare_subscriber(T.started_key(self.run_id), lambda s: self._started.set(), history=True))
+        self._subs.append(lv.declare_subscriber(T.started_key(self.run_id), self._on_started, history=True))
         self._stats_pub = self._session.declare_publisher(T.stats_key(self.run_id, self.id))
         self._tokens = [lv.declare_token(T.alive_key(self.run_id, self.id))]
 
@@ -134,6 +135,9 @@ class Node:
             return
         if cmd == "stop":
             self._push_ctl(Event(EventType.STOP))
+            with self._alive_cond:
+                self._stop_seen.set()
+                self._alive_cond.notify_all()
         elif cmd == "event" and msg.get("node") in {i.get("node") for i in self._inputs.values()}:
             kind = EventType.UPSTREAM_RESTARTED if msg.get("kind") == "restarted" else EventType.UPSTREAM_FAILED
             for port, inp in self._inputs.items():
@@ -151,31 +155,49 @@ class Node:
                 self._alive.discard(name)
             self._alive_cond.notify_all()
 
+    def _on_started(self, sample: Any) -> None:
+        with self._alive_cond:
+            self._started.set()
+            self._alive_cond.notify_all()
+
     def _push_ctl(self, ev: Event) -> None:
         with self._lock:
             self._ctl.append(ev)
         self._wake.put(None)
 
     # ------------------------------------------------------------------ start-up handshake
-    def wait_ready(self, timeout: float) -> None:
-        """Wait for the neighbours' (and recorder's) subscriptions, say ready, wait for the start."""
+    def wait_ready(self, timeout: float) -> bool:
+        """Wait for the neighbours' (and recorder's) subscriptions, say ready, wait for the start.
+
+        Returns False when STOP arrives first (Ctrl-C during start-up): the node then exits
+        without running its code, instead of waiting out the ready timeout.
+        """
         need = set(self._cfg.get("wait_for", []))
         deadline = time.monotonic() + timeout
         with self._alive_cond:
             while not need <= self._alive:
+                if self._stop_seen.is_set():
+                    return False
                 left = deadline - time.monotonic()
                 if left <= 0:
                     raise TimeoutError(f"peers not reachable: {sorted(need - self._alive)}")
                 self._alive_cond.wait(min(left, 0.2))
         self._tokens.append(self._session.liveliness().declare_token(T.ready_key(self.run_id, self.id)))
-        if not self._started.wait(max(0.1, deadline - time.monotonic())):
-            raise TimeoutError("the launcher did not start the run")
+        with self._alive_cond:
+            while not self._started.is_set():
+                if self._stop_seen.is_set():
+                    return False
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise TimeoutError("the launcher did not start the run")
+                self._alive_cond.wait(min(left, 0.2))
         for port, inp in self._inputs.items():
             if inp.get("period_s") is not None:
                 t = threading.Thread(target=self._timer, args=(port, float(inp["period_s"])), daemon=True)
                 t.start()
                 self._timers.append(t)
         threading.Thread(target=self._stats_loop, daemon=True).start()
+        return True
 
     def _timer(self, port: str, period: float) -> None:
         q = self._queues[port]
@@ -354,9 +376,11 @@ def main() -> None:
     node = Node(cfg, spec)
     clean = False
     try:
-        node.wait_ready(cfg.get("ready_timeout_s", 30.0))
-        mod.run(node, params)
-        clean = True
+        if node.wait_ready(cfg.get("ready_timeout_s", 30.0)):
+            mod.run(node, params)
+            clean = True
+        else:
+            node.logger.info("stopped during start-up")
     finally:
         node.close(clean)
     sys.stdout.flush()

@@ -210,3 +210,47 @@ def test_two_launchers_share_one_run_over_an_endpoint(tmp_path, run_id):
     assert a.returncode == 0, out
     assert load_summary(tmp_path / "a.json")["stop_reason"] == "all nodes done"
     assert not processes_with(run_id)
+
+
+def test_ctrl_c_during_start_up_stops_promptly(tmp_path, run_id):
+    """Start-up that cannot finish (ping's neighbour pong is on another 'host' that never comes):
+    Ctrl-C must stop it now, not after the 30 s ready timeout, and leave no process behind."""
+    p = subprocess.Popen([sys.executable, "-m", "swim_flow.cli", "run", "dataflows/examples/pingpong.yaml",
+                          "--nodes", "source,ping", "--run-id", run_id, "--no-record"],
+                         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + 30
+    while len(processes_with(run_id)) < 2 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(1.5)  # the nodes are up, subscribed and waiting for pong
+    assert p.poll() is None
+    t0 = time.monotonic()
+    p.send_signal(signal.SIGINT)
+    out, _ = p.communicate(timeout=30)
+    assert time.monotonic() - t0 < 5, out
+    assert p.returncode == 0, out
+    assert "run stopped (Ctrl-C during start-up)" in out
+    assert "not ready" not in out
+    assert not processes_with(run_id)
+
+
+def test_ctrl_c_while_the_launcher_exits_does_not_kill_it(tmp_path, run_id):
+    """SIGINT keeps arriving after the run has stopped by itself (a user or a supervisor pressing
+    Ctrl-C as it ends): the launcher still exits with the run's own exit code, not -SIGINT."""
+    p = subprocess.Popen([sys.executable, "-m", "swim_flow.cli", "run", "dataflows/examples/pingpong.yaml",
+                          "--set", "sink.count=5", "--run-id", run_id, "--no-record"],
+                         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines = []
+    for line in p.stdout:
+        lines.append(line)
+        if "run stopped (" in line:
+            break
+    assert "finishing nodes done" in lines[-1], "".join(lines)
+    sent = 0
+    while p.poll() is None:  # from the report line until the process is gone
+        p.send_signal(signal.SIGINT)
+        sent += 1
+        time.sleep(0.005)
+    out, _ = p.communicate(timeout=30)
+    assert p.returncode == 0, (sent, "".join(lines) + out)
+    assert "Traceback" not in out
+    assert not processes_with(run_id)
