@@ -1,0 +1,50 @@
+"""`swim-flow eval`: success rates of a checkpoint on held-out conditions (virtual rollout)."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "eval", help="success rates of a policy checkpoint on held-out conditions (virtual rollout)",
+        description="Roll a policy checkpoint out in simulation, one rollout per condition, K of H "
+                    "commands executed per query, and write results.jsonl, summary.md and outcomes.png.")
+    p.add_argument("--policy", required=True, help="checkpoint directory (from `swim-flow train`)")
+    p.add_argument("--out", required=True, help="output directory for the results")
+    p.add_argument("--task", action="append", choices=["packing", "reaching", "grasping"],
+                   help="task to evaluate (repeatable; default: all three)")
+    p.add_argument("--split", default="test", choices=["train", "test"])
+    p.add_argument("--conditions", type=_positive, default=None, help="first N conditions per task (default: all)")
+    p.add_argument("--execute", type=_positive, default=8, help="commands executed per query, K (default 8)")
+    p.add_argument("--max-steps", type=_positive, default=100, help="longest sequence, in 0.1 s steps (default 100)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_run)
+
+
+def _positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def _run(args: argparse.Namespace) -> int:
+    import sys
+    from pathlib import Path
+
+    from .evaluate import evaluate_policy
+
+    if not Path(args.policy).is_dir():
+        print(f"swim-flow eval: --policy {args.policy}: no such checkpoint directory", file=sys.stderr)
+        return 2
+    scores = evaluate_policy(args.policy, args.out, args.task, args.split, args.conditions,
+                             args.execute, args.max_steps, args.seed, progress=not args.no_progress)
+    for s in scores.values():
+        print(f"{s.task:9s} {s.successes:3d}/{s.trials:<3d} = {100 * s.rate:5.1f}%")
+    print(f"results in {args.out}/summary.md, {args.out}/outcomes.png")
+    return 0

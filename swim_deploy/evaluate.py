@@ -1,0 +1,125 @@
+"""Success rates of a policy on held-out conditions, by SWIM virtual rollout in simulation.
+
+One rollout per condition (as in the paper's Table III). Writes ``results.jsonl`` (one line per
+condition), ``summary.md`` (the success-rate table) and ``outcomes.png`` (target / initial-tip
+positions coloured by outcome, the paper's Fig. 4 layout) to ``out_dir``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from spirob.scene import SceneSpec, Task
+from spirob.sampling import sample_conditions
+
+from .virtual_rollout import EXECUTE_STEPS, MAX_STEPS, virtual_rollout
+
+
+@dataclass
+class TaskScore:
+    task: str
+    successes: int
+    trials: int
+
+    @property
+    def rate(self) -> float:
+        return self.successes / self.trials if self.trials else float("nan")
+
+
+def evaluate_policy(
+    policy_dir: str | Path,
+    out_dir: str | Path,
+    tasks: list[str] | None = None,
+    split: str = "test",
+    conditions: int | None = None,
+    execute_steps: int = EXECUTE_STEPS,
+    max_steps: int = MAX_STEPS,
+    seed: int = 0,
+    progress: bool = True,
+) -> dict[str, TaskScore]:
+    """Roll the policy out on ``conditions`` (default: all) conditions per task; return scores."""
+    from spirob.env import SpiRobEnv
+    from swim_vla.policy import Policy
+
+    policy = Policy.load(policy_dir)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    env = SpiRobEnv(render=True)
+    scores: dict[str, TaskScore] = {}
+    rows: list[dict] = []
+    task_names = tasks or [t.value for t in Task]
+    specs = {t: sample_conditions(Task(t), split, n=conditions, seed=seed) for t in task_names}
+    bar = tqdm(total=sum(len(v) for v in specs.values()), desc="eval", disable=not progress, unit="cond")
+    with open(out / "results.jsonl", "w") as fh:
+        for task, task_specs in specs.items():
+            ok = 0
+            for spec in task_specs:
+                t0 = time.perf_counter()
+                res = virtual_rollout(policy, spec, env, execute_steps, max_steps, seed=seed)
+                ok += res.success
+                row = {
+                    "condition_id": spec.condition_id, "task": task, "instruction": spec.instruction,
+                    "success": res.success, "reason": res.result.reason, "metrics": res.result.metrics,
+                    "steps": int(len(res.commands)), "queries": res.queries,
+                    "policy_ms_per_query": 1000 * res.policy_seconds / max(res.queries, 1),
+                    "seconds": time.perf_counter() - t0, "marker_xy": _marker(spec, env),
+                }
+                rows.append(row)
+                fh.write(json.dumps(row) + "\n")
+                fh.flush()
+                bar.set_postfix_str(f"{task} {ok}/{len([r for r in rows if r['task'] == task])}")
+                bar.update(1)
+            scores[task] = TaskScore(task, ok, len(task_specs))
+    bar.close()
+    env.close()
+    (out / "summary.md").write_text(summary_table(scores, policy_dir, split))
+    plot_outcomes(rows, out / "outcomes.png")
+    return scores
+
+
+def _marker(spec: SceneSpec, env) -> list[float]:
+    """Where the paper's outcome plot puts a trial: the target, or for packing the reset tip."""
+    if spec.target is not None:
+        return [spec.target.x, spec.target.y]
+    env.reset(spec)
+    return [float(v) for v in env.body_state().tip]
+
+
+def summary_table(scores: dict[str, TaskScore], policy_dir: str | Path, split: str) -> str:
+    lines = [f"# Success rates of `{policy_dir}` on {split} conditions (virtual rollout, 1 per condition)", "",
+             "| task | successes | trials | success rate |", "|---|---|---|---|"]
+    for s in scores.values():
+        lines.append(f"| {s.task} | {s.successes} | {s.trials} | {100 * s.rate:.0f}% |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_outcomes(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = sorted({r["task"] for r in rows}, key=[t.value for t in Task].index)
+    fig, axes = plt.subplots(1, len(tasks), figsize=(4.2 * len(tasks), 4.2), squeeze=False)
+    for ax, task in zip(axes[0], tasks):
+        sel = [r for r in rows if r["task"] == task]
+        xy = np.array([r["marker_xy"] for r in sel])
+        good = np.array([r["success"] for r in sel])
+        # camera orientation: forward (x) up, left (+y) to the left
+        ax.scatter(-xy[good, 1], xy[good, 0], c="tab:green", s=28, label="success")
+        ax.scatter(-xy[~good, 1], xy[~good, 0], c="tab:red", s=28, marker="x", label="failure")
+        ax.plot([0, 0], [0, 0.425], color="0.6", lw=3, zorder=0)
+        ax.set_title(f"{task}: {good.sum()}/{len(sel)}")
+        ax.set_aspect("equal")
+        ax.set_xlabel("-y [m] (image right)")
+        ax.set_ylabel("x [m] (image up)")
+    axes[0][0].legend(loc="lower left", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

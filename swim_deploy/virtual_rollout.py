@@ -1,0 +1,94 @@
+"""Command-sequence construction by iterative virtual rollout (SWIM, Eq. 7-9 of the paper).
+
+The policy sees the rendered virtual scene, the instruction and the simulated tendon lengths,
+predicts H commands, the first K are executed in MuJoCo, and the executed commands are appended
+to U. The loop ends at task completion (the virtual world can judge it; the physical robot
+cannot) or after ``max_steps`` commands. Nothing here touches the physical robot.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from spirob.env import SpiRobEnv
+from spirob.scene import SceneSpec
+from spirob.success import SuccessResult, evaluate
+
+#: Paper defaults: H = 15 predicted, K = 8 executed per query, 10 Hz.
+EXECUTE_STEPS = 8
+#: Longest sequence built; the experts' longest demonstrations are well under this (10 s).
+MAX_STEPS = 100
+
+
+class ChunkPolicy(Protocol):
+    """What the rollout needs from a policy (``swim_vla.Policy`` satisfies it)."""
+
+    def predict(self, image: np.ndarray, instruction: str, tendon_lengths: np.ndarray, seed: int | None = None):
+        ...
+
+
+@dataclass
+class RolloutResult:
+    """The sequence U and what happened while building it."""
+
+    commands: np.ndarray  # (T, 2) the executed commands, in order: the sequence sent to the robot
+    success: bool  # the virtual world's verdict on the final configuration
+    result: SuccessResult
+    queries: int
+    steps_to_success: int | None  # first chunk boundary at which the task was complete
+    policy_seconds: float  # time spent inside policy queries
+    anchors: list[np.ndarray] = field(default_factory=list)  # VSP predictions per query (diagnostics)
+
+
+def virtual_rollout(
+    policy: ChunkPolicy,
+    spec: SceneSpec,
+    env: SpiRobEnv | None = None,
+    execute_steps: int = EXECUTE_STEPS,
+    max_steps: int = MAX_STEPS,
+    stop_on_success: bool = True,
+    seed: int = 0,
+) -> RolloutResult:
+    """Build the complete command sequence for ``spec`` by querying ``policy`` in simulation."""
+    if execute_steps < 1:
+        raise ValueError(f"execute_steps must be >= 1, got {execute_steps}")
+    if max_steps < 1:
+        raise ValueError(f"max_steps must be >= 1, got {max_steps}")
+    env = env if env is not None else SpiRobEnv(render=True)
+    obs = env.reset(spec)
+    executed: list[np.ndarray] = []
+    anchors: list[np.ndarray] = []
+    queries, policy_s, done_at = 0, 0.0, None
+    while len(executed) < max_steps:
+        t0 = time.perf_counter()
+        out = policy.predict(obs.image, spec.instruction, obs.tendon_lengths, seed=seed + queries)
+        policy_s += time.perf_counter() - t0
+        queries += 1
+        if getattr(out, "anchors", None) is not None:
+            anchors.append(np.asarray(out.anchors))
+        chunk = np.asarray(out.commands, dtype=np.float64)
+        if chunk.ndim != 2 or chunk.shape[1] != 2 or chunk.shape[0] < execute_steps:
+            raise ValueError(f"policy returned a chunk of shape {chunk.shape}; need (>= {execute_steps}, 2)")
+        for command in chunk[:execute_steps]:
+            if len(executed) >= max_steps:
+                break
+            command = np.clip(command, env.command_low, env.command_high)
+            obs = env.step(command)
+            executed.append(command.astype(np.float32))
+        if stop_on_success and evaluate(spec, env.body_state()).success:
+            done_at = len(executed)
+            break
+    result = evaluate(spec, env.body_state())
+    return RolloutResult(
+        commands=np.stack(executed) if executed else np.zeros((0, 2), np.float32),
+        success=result.success,
+        result=result,
+        queries=queries,
+        steps_to_success=done_at,
+        policy_seconds=policy_s,
+        anchors=anchors,
+    )

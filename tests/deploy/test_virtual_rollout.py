@@ -1,0 +1,71 @@
+"""SWIM virtual rollout: K of H executed per query, U is exactly what was executed, and U replayed
+open-loop on a fresh plant reproduces the virtual outcome (the premise of SWIM deployment)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from spirob.env import SpiRobEnv
+from spirob.sampling import sample_conditions
+from spirob.scene import Task
+from spirob.success import evaluate
+from swim_deploy.virtual_rollout import virtual_rollout
+
+
+class RampPolicy:
+    """A deterministic chunk policy: ramps the instructed side's drive; records its queries."""
+
+    def __init__(self, side: int, peak: float, horizon: int = 15):
+        self.side, self.peak, self.horizon = side, peak, horizon
+        self.queries: list[tuple[np.ndarray, str, np.ndarray]] = []
+
+    def predict(self, image, instruction, tendon_lengths, seed=None):
+        self.queries.append((image.copy(), instruction, np.array(tendon_lengths)))
+        k = len(self.queries)
+        chunk = np.zeros((self.horizon, 2), np.float32)
+        chunk[:, self.side] = self.peak * np.minimum(1.0, (8 * (k - 1) + np.arange(self.horizon)) / 40)
+
+        class Out:
+            commands, anchors = chunk, None
+
+        return Out()
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = SpiRobEnv(render=True)
+    yield e
+    e.close()
+
+
+def test_packing_rollout_builds_sequence_that_replays_open_loop(env):
+    spec = next(s for s in sample_conditions(Task.PACKING, "test", n=6) if s.direction.value == "left")
+    policy = RampPolicy(side=0, peak=0.12)
+    res = virtual_rollout(policy, spec, env, execute_steps=8, max_steps=100)
+    assert res.success and res.steps_to_success is not None
+    assert len(res.commands) == 8 * res.queries == res.steps_to_success  # whole K-chunks, stop at completion
+    # every query saw a fresh rendered frame and the simulated tendons, with the instruction
+    assert all(q[0].shape == (256, 256, 3) and q[1] == spec.instruction for q in policy.queries)
+    assert res.queries >= 2 and not np.allclose(policy.queries[0][2], policy.queries[1][2])  # tendons evolved
+    # U executed open-loop on a separate plant gives the same verdict
+    plant = SpiRobEnv(render=False)
+    plant.reset(spec)
+    for c in res.commands:
+        plant.step(c)
+    assert evaluate(spec, plant.body_state()).success
+
+
+def test_wrong_side_fails_and_runs_to_max_steps(env):
+    spec = next(s for s in sample_conditions(Task.PACKING, "test", n=6) if s.direction.value == "left")
+    res = virtual_rollout(RampPolicy(side=1, peak=0.12), spec, env, execute_steps=8, max_steps=30)
+    assert not res.success and res.steps_to_success is None
+    assert len(res.commands) == 30 and res.queries == 4  # 8 + 8 + 8 + 6
+
+
+def test_bad_arguments(env):
+    spec = sample_conditions(Task.PACKING, "test", n=1)[0]
+    with pytest.raises(ValueError, match="execute_steps"):
+        virtual_rollout(RampPolicy(0, 0.1), spec, env, execute_steps=0)
+    with pytest.raises(ValueError, match="chunk of shape"):
+        virtual_rollout(RampPolicy(0, 0.1, horizon=4), spec, env, execute_steps=8)
