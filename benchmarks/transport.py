@@ -4,10 +4,12 @@ The bare-Zenoh subscriber takes the frame out of the sample as a numpy array ins
 callback (the least any consumer does); the runtime additionally hands the sample to the node's
 main thread through a queue and decodes the msgpack header.
 
-256x256x3 uint8 frames (196 KB), at 10 Hz and as fast as possible. Prints p50/p99 latency,
-throughput and the runtime/raw ratio. Targets: p50 ratio <= 1.2 and runtime p50 < 1 ms.
+256x256x3 uint8 frames (196 KB), at 10 Hz and as fast as possible. On a small shared machine one
+trial's p50 moves by +-30 %, so raw and runtime trials are *interleaved* (ABBA order) and the
+figures are medians over trials, with the min-max spread across trials; the ratio is the median
+of the per-trial paired ratios. Targets: 10 Hz p50 ratio <= 1.2 and runtime p50 < 1 ms.
 
-    .venv/bin/python benchmarks/transport.py [--count 200] [--max-count 1000]
+    .venv/bin/python benchmarks/transport.py [--trials 6] [--count 60] [--max-trials 3] [--max-count 500]
 """
 
 from __future__ import annotations
@@ -118,34 +120,64 @@ def stats(res: dict, size: int) -> dict:
             "fps": (n - 1) / dur, "mb_s": (n - 1) * size * size * 3 / dur / 1e6}
 
 
+def interleaved(label: str, rate: float, count: int, trials: int, size: int, tmp: Path) -> dict:
+    """Run ``trials`` raw/runtime pairs in ABBA order; per-trial stats for both."""
+    out: dict[str, list[dict]] = {"raw": [], "runtime": []}
+    for t in range(trials):
+        order = ("raw", "runtime") if t % 2 == 0 else ("runtime", "raw")
+        for impl in order:
+            run = raw_run if impl == "raw" else runtime_run
+            out[impl].append(stats(run(count, rate, size, tmp), size))
+        r, q = out["raw"][-1], out["runtime"][-1]
+        print(f"  {label} trial {t + 1}/{trials}: raw p50 {r['p50']:.3f} ms, runtime p50 {q['p50']:.3f} ms, "
+              f"ratio {q['p50'] / r['p50']:.2f}; fps raw {r['fps']:.0f} runtime {q['fps']:.0f}", flush=True)
+    return out
+
+
+def _med(rows: list[dict], key: str) -> tuple[float, float, float]:
+    v = np.array([r[key] for r in rows])
+    return float(np.median(v)), float(v.min()), float(v.max())
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--count", type=int, default=100, help="frames for the 10 Hz case")
-    ap.add_argument("--max-count", type=int, default=1000, help="frames for the max-rate case")
+    ap.add_argument("--trials", type=int, default=6, help="interleaved raw/runtime pairs at 10 Hz")
+    ap.add_argument("--count", type=int, default=60, help="frames per 10 Hz trial")
+    ap.add_argument("--max-trials", type=int, default=3, help="interleaved pairs at max rate")
+    ap.add_argument("--max-count", type=int, default=500, help="frames per max-rate trial")
     ap.add_argument("--size", type=int, default=256)
+    ap.add_argument("--json", metavar="PATH", help="also write all per-trial figures here")
     a = ap.parse_args()
     sys.path.insert(0, str(ROOT))
     print(f"frames {a.size}x{a.size}x3 uint8 = {a.size * a.size * 3 / 1000:.0f} KB, python {sys.version.split()[0]}, "
-          f"{os.cpu_count()} cpus")
+          f"{os.cpu_count()} cpus, load avg {os.getloadavg()[0]:.1f}")
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
-        rows = []
-        for label, rate, count in (("10 Hz", 10.0, a.count), ("max rate", 0.0, a.max_count)):
-            raw = stats(raw_run(count, rate, a.size, tmp), a.size)
-            rt = stats(runtime_run(count, rate, a.size, tmp), a.size)
-            rows.append((label, raw, rt))
-    print(f"{'case':<10}{'impl':<9}{'n':>6}{'p50 ms':>9}{'p99 ms':>9}{'frames/s':>10}{'MB/s':>8}")
-    for label, raw, rt in rows:
-        for impl, s in (("raw", raw), ("runtime", rt)):
-            print(f"{label:<10}{impl:<9}{s['n']:>6}{s['p50']:>9.3f}{s['p99']:>9.3f}{s['fps']:>10.1f}{s['mb_s']:>8.1f}")
-        if "p50_transport" in rt:
-            print(f"{'':<10}runtime p50 at the transport callback (before the hand-off to the node loop): "
-                  f"{rt['p50_transport']:.3f} ms")
-        print(f"{'':<10}ratio runtime/raw: p50 {rt['p50'] / raw['p50']:.2f}, p99 {rt['p99'] / raw['p99']:.2f}, "
-              f"throughput {rt['fps'] / raw['fps']:.2f}")
-    r10 = rows[0][2]["p50"] / rows[0][1]["p50"]
+        cases = [("10 Hz", interleaved("10 Hz", 10.0, a.count, a.trials, a.size, tmp))]
+        if a.max_trials:
+            cases.append(("max rate", interleaved("max rate", 0.0, a.max_count, a.max_trials, a.size, tmp)))
+    print(f"\n{'case':<10}{'impl':<9}{'p50 ms (min-max)':>22}{'p99 ms (min-max)':>22}{'frames/s (min-max)':>24}")
+    summary = {}
+    for label, res in cases:
+        for impl in ("raw", "runtime"):
+            rows = res[impl]
+            p50, p99, fps = _med(rows, "p50"), _med(rows, "p99"), _med(rows, "fps")
+            print(f"{label:<10}{impl:<9}{p50[0]:>8.3f} ({p50[1]:.3f}-{p50[2]:.3f}){p99[0]:>8.3f} ({p99[1]:.3f}-{p99[2]:.3f})"
+                  f"{fps[0]:>9.0f} ({fps[1]:.0f}-{fps[2]:.0f})")
+        ratios = np.array([q["p50"] / r["p50"] for r, q in zip(res["raw"], res["runtime"])])
+        tput = np.array([q["fps"] / r["fps"] for r, q in zip(res["raw"], res["runtime"])])
+        pt = [q["p50_transport"] for q in res["runtime"] if "p50_transport" in q]
+        if pt:
+            print(f"{'':<10}runtime p50 at the transport callback (before the node loop): {np.median(pt):.3f} ms")
+        print(f"{'':<10}ratio runtime/raw (median of paired trials): p50 {np.median(ratios):.2f} "
+              f"(spread {ratios.min():.2f}-{ratios.max():.2f}), throughput {np.median(tput):.2f} "
+              f"(spread {tput.min():.2f}-{tput.max():.2f})")
+        summary[label] = {"ratio_p50": float(np.median(ratios)), "runtime_p50": _med(res["runtime"], "p50")[0], **res}
+    if a.json:
+        Path(a.json).write_text(json.dumps(summary, indent=1))
+    r10, p10 = summary["10 Hz"]["ratio_p50"], summary["10 Hz"]["runtime_p50"]
     print(f"targets: p50 ratio <= 1.2 at 10 Hz: {'OK' if r10 <= 1.2 else 'MISSED'} ({r10:.2f}); "
-          f"runtime p50 < 1 ms at 10 Hz: {'OK' if rows[0][2]['p50'] < 1 else 'MISSED'} ({rows[0][2]['p50']:.3f} ms)")
+          f"runtime p50 < 1 ms at 10 Hz: {'OK' if p10 < 1 else 'MISSED'} ({p10:.3f} ms)")
 
 
 if __name__ == "__main__":
