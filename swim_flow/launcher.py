@@ -126,7 +126,12 @@ class Launcher:
             lv.declare_subscriber(T.ready_key(self.run_id), self._on_ready, history=True),
             self.session.declare_subscriber(T.stats_key(self.run_id), self._on_stats),
         ]
-        self.ctl = self.session.declare_publisher(T.ctl_key(self.run_id))
+        import zenoh
+
+        # STOP and restart/failure events must not be dropped behind a saturated data link
+        # (publishers default to CongestionControl.DROP) and must overtake queued frames
+        self.ctl = self.session.declare_publisher(T.ctl_key(self.run_id), congestion_control=zenoh.CongestionControl.BLOCK,
+                                                  priority=zenoh.Priority.INTERACTIVE_HIGH, express=True)
 
     def _on_ready(self, sample: Any) -> None:
         import zenoh

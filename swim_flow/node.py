@@ -335,9 +335,14 @@ class Node:
             self.logger.warning("in total %d malformed/wrong-type messages were rejected", self.rejected)
         try:
             if clean:
-                for port, pub in self._pubs.items():
+                import zenoh
+
+                for port in self._pubs:
                     payload, att = M.encode_eos(self.id, self._seq[port] + 1)
-                    pub.put(payload, attachment=att)
+                    # lossless even with `congestion_control: drop`: a lost EOS would leave the
+                    # consumer waiting for INPUT_CLOSED forever
+                    self._session.put(T.data_key(self.run_id, self.id, port), payload, attachment=att,
+                                      congestion_control=zenoh.CongestionControl.BLOCK)
             self._stats_pub.put(self._stats(final=True))
             for t in self._tokens:
                 t.undeclare()
