@@ -227,7 +227,9 @@ class Launcher:
                "zenoh": self._zenoh_child_cfg(), "launcher_pid": os.getpid(), "dataflow": self.df.name}
         self.recorder = self._popen(T.RECORDER_ID, "swim_flow.recorder", "SWIM_FLOW_RECORDER", cfg, {})
         self._rec_tail: list[str] = []
-        threading.Thread(target=self._forward, args=("recorder", self.recorder.stdout, self._rec_tail), daemon=True).start()
+        self._rec_reader = threading.Thread(target=self._forward, args=("recorder", self.recorder.stdout, self._rec_tail),
+                                            daemon=True)
+        self._rec_reader.start()
 
     def _wait_ready(self, names: set[str], timeout: float, procs_to_watch: list[subprocess.Popen]) -> set[str]:
         """Wait until ``names`` are ready; give up early on a stop signal or a dead process."""
@@ -404,7 +406,7 @@ class Launcher:
             if self.recorder.poll() is None:
                 self.recorder.send_signal(signal.SIGTERM)  # the recorder drains, flushes and exits
                 self._escalate([self.recorder], 0.0, term_wait=10.0)
-            time.sleep(0.1)
+            self._rec_reader.join(timeout=2)  # its last lines (counts, warnings) before the report
         self._report()
         try:
             self.session.close()

@@ -44,6 +44,7 @@ class Recorder:
                 self.kinds[name] = VIEW_OF_TYPE[t["types"][0]]
         self.counts = {name: 0 for name in self.topics}
         self.rejected = 0
+        self.unrecorded = 0  # received, but still queued when the drain cap ran out
         self.q: queue.SimpleQueue = queue.SimpleQueue()
         self.stop = threading.Event()
         self._series_named: set[str] = set()
@@ -124,6 +125,11 @@ class Recorder:
             return "series" if body.data.ndim <= 1 and body.data.size <= 64 else "tensor"
         return VIEW_OF_TYPE[body.TYPE]
 
+    #: after SIGTERM: wait this long for in-flight messages once the queue is empty
+    QUIET_S = 0.3
+    #: after SIGTERM: hard cap on draining the backlog (the launcher SIGKILLs after 10 s)
+    DRAIN_CAP_S = 7.0
+
     def loop(self, stats_pub: Any) -> None:
         last_msg = time.monotonic()
         last_stats = 0.0
@@ -141,15 +147,22 @@ class Recorder:
                 last_stats = now
             if self.stop.is_set():
                 stop_seen = stop_seen or now
-                # drain what is still in flight: quiet for 0.3 s, at most 3 s
-                if (self.q.empty() and now - last_msg > 0.3) or now - stop_seen > 3.0:
+                # write the whole backlog (the nodes are gone, it is finite), then wait briefly
+                # for in-flight messages; the old 3 s cap silently dropped a long backlog
+                if self.q.empty() and now - last_msg > self.QUIET_S:
+                    break
+                if now - stop_seen > self.DRAIN_CAP_S:
+                    self.unrecorded = self.q.qsize()
+                    log.error("%d received messages were NOT written: the backlog did not drain within %.0f s",
+                              self.unrecorded, self.DRAIN_CAP_S)
                     break
 
     def finish(self, stats_pub: Any) -> None:
         self.rec.flush(timeout_sec=10.0)
         self.rec.disconnect()
         with open(self.path + ".counts.json", "w") as fh:
-            json.dump({"run_id": self.run_id, "counts": self.counts, "rejected": self.rejected}, fh, indent=1)
+            json.dump({"run_id": self.run_id, "counts": self.counts, "rejected": self.rejected,
+                       "unrecorded": self.unrecorded}, fh, indent=1)
         stats_pub.put(msgpack.packb({"counts": self.counts, "final": True}))
 
 
