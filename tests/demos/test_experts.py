@@ -21,16 +21,19 @@ from swim_demos.experts.grasping import GraspingExpert
 from swim_demos.experts.packing import PackingExpert, PackingRanges
 from swim_demos.experts.reaching import ReachingExpert
 from swim_demos.experts.search import SearchConfig
+from swim_demos.generate import condition_seed
 
-N_COND = {"packing": 2, "reaching": 3, "grasping": 2}
+N_COND = {"packing": 2, "reaching": 3, "grasping": 4}
 
 
 def _conditions(task: str):
-    specs = sample_conditions(task, "train", n=12)
+    specs = sample_conditions(task, "train", n=16)
     if task == "grasping":
-        # Known gap (see the experts report): pentagrams and prisms are often not wrapped yet;
-        # the tests pin the expert's behaviour on round-ish targets.
-        specs = [s for s in specs if s.target.shape.value in ("cylinder", "hexagonal_prism")]
+        # one condition of every target shape (hexagon, star, cylinder, box); known gap: ~30 % of
+        # train conditions (mostly stars and boxes, e.g. 0007, 0012) are still not planned
+        specs = [specs[i] for i in (0, 3, 6, 15)]
+        assert {s.target.shape.value for s in specs} == {
+            "hexagonal_prism", "pentagram", "cylinder", "rectangular_prism"}
     return specs[: N_COND[task]]
 
 
@@ -39,7 +42,9 @@ def test_expert_gives_n_distinct_verified_successes(task: str) -> None:
     expert = get_expert(task)
     tmin, tmax = sim.torque_range()
     for spec in _conditions(task):
-        seqs = expert.plan(spec, np.random.default_rng(7), n=4)
+        # grasping: the generator's own per-condition seed, as benchmarks/experts.py measures it
+        rng = np.random.default_rng(condition_seed(0, spec.condition_id) if task == "grasping" else 7)
+        seqs = expert.plan(spec, rng, n=4)
         dmin = check_plan(seqs, 4, tmin, tmax, where=f"{task} expert on {spec.condition_id}")
         assert dmin >= min_distance(tmax, tmin)
         for k, s in enumerate(seqs):
@@ -66,6 +71,33 @@ def test_registry_gives_the_three_experts() -> None:
     assert isinstance(get_expert(Task.PACKING), PackingExpert)
     assert isinstance(get_expert(Task.REACHING), ReachingExpert)
     assert isinstance(get_expert(Task.GRASPING), GraspingExpert)
+
+
+def test_grasp_profiles_release_phase_and_bounds() -> None:
+    from swim_demos.experts.base import MAX_STEPS
+    from swim_demos.experts.grasping import RELEASE_GATE, GraspProfiles
+
+    fam = GraspProfiles(side=1.0, tau_contact=0.03, tmax=0.15)
+    x = np.full(fam.dim, 0.5)
+    x[8] = RELEASE_GATE - 0.01
+    plain = fam.build(x)
+    x[8] = 1.0
+    rewrap = fam.build(x)
+    np.testing.assert_array_equal(rewrap[: len(plain)], plain)  # same first wrap, then more
+    tail = rewrap[len(plain):, 0]
+    assert tail[0] < plain[-1, 0] and tail[-1] == pytest.approx(0.15)  # release, wind on to tmax
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        seq = fam.build(rng.random(fam.dim))
+        assert 1 <= len(seq) <= MAX_STEPS and seq.min() >= 0 and seq.max() <= 0.15 + 1e-12
+
+
+def test_clipped_cocontraction_lift() -> None:
+    from swim_demos.experts.search import _lift
+
+    seq = np.array([[0.0, 0.0], [0.14, 0.01]])
+    assert _lift(seq, 0.02, 0.15) is None  # would leave the range
+    np.testing.assert_allclose(_lift(seq, 0.02, 0.15, clip=True), [[0.02, 0.02], [0.15, 0.03]])
 
 
 def test_grasping_impossible_target_raises() -> None:
