@@ -153,6 +153,12 @@ class GraspRegion:
     #: Pentagrams: the star's points hold the loop off its valleys and the thin tip catches on
     #: them; 22-23 mm stars wrapped 2 of 3 at the band's near edge, 24 mm ones 2 of 4 grid cells.
     star_size: tuple[float, float] = (0.015, 0.022)
+    #: Large cylinders: the far half of the band fails. Measured (expert, generator seeds): train
+    #: cylinders of 21-23 mm failed 5 of 6 at band fraction 0.87-0.98 (best wraps stop short or
+    #: < 3 links touch); the same 5 moved to fraction 0.5 planned 5/5, at 0.75 4/5 (the 21 mm one
+    #: failed), while 20.2-20.6 mm cylinders passed at 0.63-0.89. Above this size a cylinder's
+    #: band therefore ends at its centre. (Hexagons of 21-24 mm passed at 0.82: not trimmed.)
+    cyl_far_trim_size: float = 0.0205
 
     def size_bounds(self, shape: Shape) -> tuple[float, float]:
         """Circumradius band (m) sampled for a target of ``shape``."""
@@ -160,10 +166,12 @@ class GraspRegion:
             return self.rect_size
         return self.star_size if shape is Shape.PENTAGRAM else self.size
 
-    def range_bounds(self, size: float) -> tuple[float, float]:
-        """Range band (fractions of L) sampled for a target of circumradius ``size``."""
+    def range_bounds(self, size: float, shape: Shape | None = None) -> tuple[float, float]:
+        """Range band (fractions of L) sampled for a target of circumradius ``size`` (and
+        ``shape``: cylinders above ``cyl_far_trim_size`` keep only the near half)."""
         c = self.range_centre_frac + self.range_slope_frac * (size - self.size[0])
-        return max(self.range_frac[0], c - self.range_half_frac), min(self.range_frac[1], c + self.range_half_frac)
+        hi = c if shape is Shape.CYLINDER and size > self.cyl_far_trim_size else c + self.range_half_frac
+        return max(self.range_frac[0], c - self.range_half_frac), min(self.range_frac[1], hi)
 
 
 @dataclass(frozen=True)
@@ -318,7 +326,7 @@ def _target_xy(task: Task, rng: np.random.Generator, shape: Shape) -> tuple[floa
     length = body_length()
     reg = GRASP_REGION if task is Task.GRASPING else REACH_REGION
     size = rng.uniform(*(reg.size_bounds(shape) if isinstance(reg, GraspRegion) else reg.size))
-    rho_frac = rng.uniform(*(reg.range_bounds(size) if isinstance(reg, GraspRegion) else reg.range_frac))
+    rho_frac = rng.uniform(*(reg.range_bounds(size, shape) if isinstance(reg, GraspRegion) else reg.range_frac))
     rho = length * rho_frac
     top = reg.max_bearing(rho_frac) if isinstance(reg, ReachRegion) else reg.bearing_deg[1]
     bearing = math.radians(rng.uniform(reg.bearing_deg[0], top))
