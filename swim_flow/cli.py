@@ -123,27 +123,25 @@ def graph_text(df, fmt: str = "mermaid") -> str:
     return "\n".join(lines) + "\n"
 
 
-def cmd_graph(args: argparse.Namespace) -> int:
-    df = _load(args.file, args.set)
-    text = graph_text(df, args.format)
-    if args.output:
-        Path(args.output).write_text(text)
-        print(f"wrote {args.output}")
+def _emit(text: str, output: str | None) -> int:
+    """Write a generated document to ``output`` (reporting it), or to stdout."""
+    if output:
+        Path(output).write_text(text)
+        print(f"wrote {output}")
     else:
         sys.stdout.write(text)
     return 0
+
+
+def cmd_graph(args: argparse.Namespace) -> int:
+    df = _load(args.file, args.set)
+    return _emit(graph_text(df, args.format), args.output)
 
 
 def cmd_schema(args: argparse.Namespace) -> int:
     from .dataflow import DATAFLOW_SCHEMA
 
-    text = json.dumps(DATAFLOW_SCHEMA, indent=2) + "\n"
-    if args.output:
-        Path(args.output).write_text(text)
-        print(f"wrote {args.output}")
-    else:
-        sys.stdout.write(text)
-    return 0
+    return _emit(json.dumps(DATAFLOW_SCHEMA, indent=2) + "\n", args.output)
 
 
 def _add_set(p: argparse.ArgumentParser) -> None:
