@@ -18,6 +18,8 @@ def register(subparsers) -> None:
     p.add_argument("--conditions", type=_positive, default=None, help="first N conditions per task (default: all)")
     p.add_argument("--execute", type=_positive, default=8, help="commands executed per query, K (default 8)")
     p.add_argument("--max-steps", type=_positive, default=100, help="longest sequence, in 0.1 s steps (default 100)")
+    p.add_argument("--phrasing", default="train", choices=["train", "heldout"],
+                   help="instruction templates: those used in training, or held-out wordings")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_run)
@@ -43,7 +45,8 @@ def _run(args: argparse.Namespace) -> int:
         print(f"swim-flow eval: --policy {args.policy}: no such checkpoint directory", file=sys.stderr)
         return 2
     scores = evaluate_policy(args.policy, args.out, args.task, args.split, args.conditions,
-                             args.execute, args.max_steps, args.seed, progress=not args.no_progress)
+                             args.execute, args.max_steps, args.seed, progress=not args.no_progress,
+                             phrasing=args.phrasing)
     for s in scores.values():
         print(f"{s.task:9s} {s.successes:3d}/{s.trials:<3d} = {100 * s.rate:5.1f}%")
     print(f"results in {args.out}/summary.md, {args.out}/outcomes.png")

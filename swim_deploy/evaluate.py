@@ -42,8 +42,13 @@ def evaluate_policy(
     max_steps: int = MAX_STEPS,
     seed: int = 0,
     progress: bool = True,
+    phrasing: str = "train",
 ) -> dict[str, TaskScore]:
-    """Roll the policy out on ``conditions`` (default: all) conditions per task; return scores."""
+    """Roll the policy out on ``conditions`` (default: all) conditions per task; return scores.
+
+    ``phrasing="heldout"`` words the instructions with templates never seen in training, which
+    measures generalisation to unseen wording on the same scenes.
+    """
     from spirob.env import SpiRobEnv
     from swim_vla.policy import Policy
 
@@ -54,7 +59,8 @@ def evaluate_policy(
     scores: dict[str, TaskScore] = {}
     rows: list[dict] = []
     task_names = tasks or [t.value for t in Task]
-    specs = {t: sample_conditions(Task(t), split, n=conditions, seed=seed) for t in task_names}
+    specs = {t: sample_conditions(Task(t), split, n=conditions, seed=seed, phrasing=phrasing)
+             for t in task_names}
     bar = tqdm(total=sum(len(v) for v in specs.values()), desc="eval", disable=not progress, unit="cond")
     with open(out / "results.jsonl", "w") as fh:
         for task, task_specs in specs.items():
@@ -78,7 +84,7 @@ def evaluate_policy(
             scores[task] = TaskScore(task, ok, len(task_specs))
     bar.close()
     env.close()
-    (out / "summary.md").write_text(summary_table(scores, policy_dir, split))
+    (out / "summary.md").write_text(summary_table(scores, policy_dir, f"{split} ({phrasing} phrasings)"))
     plot_outcomes(rows, out / "outcomes.png")
     return scores
 
