@@ -1,7 +1,7 @@
 """Success rates of a policy on held-out conditions, by SWIM virtual rollout in simulation.
 
 One rollout per condition (as in the paper's Table III). Writes ``results.jsonl`` (one line per
-condition), ``summary.md`` (the success-rate table) and ``outcomes.png`` (target / initial-tip
+condition, with its command sequence U), ``summary.md`` (the success-rate table) and ``outcomes.png`` (target / initial-tip
 positions coloured by outcome, the paper's Fig. 4 layout) to ``out_dir``.
 """
 
@@ -75,6 +75,7 @@ def evaluate_policy(
                     "steps": int(len(res.commands)), "queries": res.queries,
                     "policy_ms_per_query": 1000 * res.policy_seconds / max(res.queries, 1),
                     "seconds": time.perf_counter() - t0, "marker_xy": _marker(spec, env),
+                    "commands": res.commands.tolist(),  # U (float32 values, exact), ready to replay
                 }
                 rows.append(row)
                 fh.write(json.dumps(row) + "\n")

@@ -7,7 +7,7 @@ import csv
 import numpy as np
 import pytest
 
-from conftest import tiny_config
+from policy_helpers import tiny_config
 
 
 @pytest.fixture(scope="module")

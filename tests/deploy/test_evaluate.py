@@ -1,0 +1,64 @@
+"""`swim-flow eval` end to end: a real (tiny, briefly trained) checkpoint rolled out on held-out
+conditions; every row of the results is re-checked by replaying its command sequence."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "policy"))
+from policy_helpers import tiny_config  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def tiny_policy(tmp_path_factory):
+    from swim_demos.generate import GenerateConfig, generate
+    from swim_vla.train import train
+
+    root = tmp_path_factory.mktemp("eval")
+    generate(GenerateConfig(out=str(root / "demos"), tasks=("packing",), conditions=1, workers=1,
+                            n_per_condition=2, progress=False))
+    res = train(tiny_config("swim_vla", **{"train.batch_size": 4}), root / "run", data_dir=root / "demos",
+                steps=3, progress=False)
+    return Path(res["policy"])
+
+
+def test_eval_cli_writes_results_that_replay(tiny_policy, tmp_path):
+    from spirob.env import SpiRobEnv
+    from spirob.sampling import sample_conditions
+    from spirob.success import evaluate
+
+    out = tmp_path / "eval"
+    r = subprocess.run([sys.executable, "-m", "swim_flow.cli", "eval", "--policy", str(tiny_policy),
+                        "--out", str(out), "--task", "packing", "--conditions", "2", "--max-steps", "16",
+                        "--phrasing", "heldout", "--no-progress"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    rows = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+    specs = sample_conditions("packing", "test", n=2, phrasing="heldout")
+    assert [row["condition_id"] for row in rows] == [s.condition_id for s in specs]
+    assert [row["instruction"] for row in rows] == [s.instruction for s in specs]
+    assert all(0 < row["steps"] <= 16 and row["queries"] == -(-row["steps"] // 8) for row in rows)
+    n_ok = sum(row["success"] for row in rows)
+    assert f"packing     {n_ok}/2" in r.stdout
+    assert f"| packing | {n_ok} | 2 |" in (out / "summary.md").read_text()
+    assert (out / "outcomes.png").stat().st_size > 1000
+    # each row's U, replayed open-loop on a fresh plant, gets the verdict the row reports
+    env = SpiRobEnv(render=False)
+    for spec, row in zip(specs, rows):
+        env.reset(spec)
+        assert len(row["commands"]) == row["steps"]
+        for command in row["commands"]:
+            env.step(np.array(command))
+        assert evaluate(spec, env.body_state()).success == row["success"]
+    assert np.isfinite([row["policy_ms_per_query"] for row in rows]).all()
+
+
+def test_eval_cli_rejects_a_missing_checkpoint(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "swim_flow.cli", "eval", "--policy", str(tmp_path / "nope"),
+                        "--out", str(tmp_path / "o")], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "no such checkpoint directory" in r.stderr
