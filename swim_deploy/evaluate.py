@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from spirob.scene import SceneSpec, Task
+from spirob.scene import DEFAULT_WORKSPACE, SceneSpec, Task
 from spirob.sampling import sample_conditions
 
 from .virtual_rollout import EXECUTE_STEPS, MAX_STEPS, virtual_rollout
@@ -123,6 +123,9 @@ def plot_outcomes(rows: list[dict], path: Path) -> None:
         ax.scatter(-xy[~good, 1], xy[~good, 0], c="tab:red", s=28, marker="x", label="failure")
         ax.plot([0, 0], [0, 0.425], color="0.6", lw=3, zorder=0)
         ax.set_title(f"{task}: {good.sum()}/{len(sel)}")
+        ws = DEFAULT_WORKSPACE  # same frame in every panel, so panels compare
+        ax.set_xlim(-ws.y_max, -ws.y_min)
+        ax.set_ylim(ws.x_min, ws.x_max)
         ax.set_aspect("equal")
         ax.set_xlabel("-y [m] (image right)")
         ax.set_ylabel("x [m] (image up)")
