@@ -22,6 +22,13 @@ fraction of the peak and a second ramp to the drive limit. Parameters x in [0, 1
     x10 release steps 1..5                                    x11 re-wrap speed (log 4..20 mN m/step)
 
 Rollouts stop early at a wrap that survives a 3-step hold (``search.rollout``).
+
+Branching at the stall (``GraspProfiles.tails``, ``SearchConfig.branch_min_score``): a rollout
+that came within ~30 deg of a grasp (score >= 355: >= 3 links and a ~265 deg wrap) is continued
+from its best step, not from where the profile planned its release: hold there while pulling
+harder and/or changing the co-contraction (a wrap that passed 290 only transiently is kept
+there), or release and re-wrap from that moment. Measured on the 8 train stars the plain search
+failed (40-rollout search, 3 near misses each): 4 got verified continuations.
 """
 
 from __future__ import annotations
@@ -39,6 +46,14 @@ MAX_RAMP_STEPS = 40
 TAIL_STEPS = 4
 #: Fraction of profiles without the release / re-wrap phase (gate on x8).
 RELEASE_GATE = 0.25
+#: Branch tails (see module doc): (active +, passive +) N m holds, and (release level as a
+#: fraction of the active drive, re-wrap rate N m/step) releases.
+TAIL_HOLDS = ((0.0, 0.0), (0.01, -0.03), (0.01, 0.0), (0.01, 0.02), (0.01, 0.04),
+              (0.15, -0.03), (0.15, 0.0), (0.15, 0.02), (0.15, 0.04))
+TAIL_HOLD_STEPS = 6
+TAIL_RELEASES = ((0.0, 0.006), (0.0, 0.015), (0.3, 0.006), (0.3, 0.015))
+#: Score (grasp_score) from which a failed rollout is branched: >= 3 links and ~265 deg.
+BRANCH_MIN_SCORE = 355.0
 
 
 @dataclass
@@ -81,6 +96,27 @@ class GraspProfiles:
         seq = two_channel(np.concatenate(act), np.concatenate(pas), self.side)
         return np.clip(seq, 0.0, self.tmax)
 
+    def tails(self, command: np.ndarray) -> list[np.ndarray]:
+        """Continuations from a near miss whose command was ``command`` (left, right): holds
+        with the active drive a little / fully harder and the passive drive -30..+40 mN m, and
+        releases (active to 0 or 30 %) followed by a slow or fast re-wrap to the drive limit."""
+        a = 0 if self.side > 0 else 1
+        c = np.clip(np.asarray(command, np.float64), 0.0, self.tmax)
+        out: list[np.ndarray] = []
+        for da, dp in TAIL_HOLDS:
+            u = c.copy()
+            u[a] = min(self.tmax, c[a] + da)
+            u[1 - a] = float(np.clip(c[1 - a] + dp, 0.0, self.tmax))
+            out.append(np.repeat(u[None], TAIL_HOLD_STEPS, axis=0))
+        for frac, rate in TAIL_RELEASES:
+            low = frac * c[a]
+            up = ramp(self.tmax, int(math.ceil((self.tmax - low) / rate)), 1.0, low)
+            act = np.concatenate([np.full(2, low), up, np.full(3, self.tmax)])
+            seq = np.repeat(c[None], len(act), axis=0)
+            seq[:, a] = act
+            out.append(seq)
+        return out
+
 
 def grasp_score(res) -> float:
     """Progress towards a grasp: wrap angle plus a bonus for enough touching links."""
@@ -90,13 +126,15 @@ def grasp_score(res) -> float:
 class GraspingExpert:
     """``Expert`` for grasping (see module docstring).
 
-    Budget: 120 rollouts (early-stopped at a held wrap); co-contraction variants of a success are
+    Budget: 120 rollouts (early-stopped at a held wrap, branches of near misses included);
+    co-contraction variants of a success are
     clipped at the drive limit (``SearchConfig.lift_clip``) because most grasp profiles end there.
     """
 
     task = Task.GRASPING
 
-    def __init__(self, config: SearchConfig = SearchConfig(max_rollouts=120, lift_clip=True)):
+    def __init__(self, config: SearchConfig = SearchConfig(max_rollouts=120, lift_clip=True,
+                                                           branch_min_score=BRANCH_MIN_SCORE)):
         self.config = config.validate()
         self.last_search: SearchStats | None = None
 

@@ -11,6 +11,12 @@ cross-entropy update towards the best-scoring candidates.
 ``early_stop`` ends a candidate at the first step whose state passes the check *and still passes
 after holding that command for ``hold`` more steps*; the returned sequence is exactly that prefix
 plus the hold, so the generator's replay from reset ends in the verified state.
+
+Branching (``SearchConfig.branch_min_score``): a failed rollout that came close (best score at
+least that) is continued from its best step with the family's ``tails(command)``: each tail is
+appended to the prefix up to that step and verified as a new candidate from reset. A wrap that
+stalls (a caught tip) or only passes transiently gets its release / hold-harder continuation at
+the moment it stalled rather than at a time fixed in advance by the profile.
 """
 
 from __future__ import annotations
@@ -33,6 +39,8 @@ class ProfileFamily(Protocol):
         """(T, 2) absolute torques for parameters ``x`` in [0, 1]^dim."""
         ...
 
+    # optional: ``tails(command) -> list[np.ndarray]`` continuations for branching (see module doc)
+
 
 @dataclass(frozen=True)
 class SearchConfig:
@@ -50,6 +58,11 @@ class SearchConfig:
     #: verified like every candidate) instead of dropped. Grasp ramps end at the drive limit, so
     #: without this a success near the limit has no co-contraction variants at all.
     lift_clip: bool = False
+    #: Branch near misses (see module doc): a failed rollout whose best score reaches this is
+    #: continued from its best step with ``family.tails``; None = off.
+    branch_min_score: float | None = None
+    #: At most this many near misses are branched per search (each costs len(tails) rollouts).
+    branch_sources: int = 3
 
     def validate(self) -> "SearchConfig":
         for name in ("batch", "max_rollouts", "hold"):
@@ -59,6 +72,8 @@ class SearchConfig:
             raise ValueError(f"SearchConfig.elite_frac: must be in (0, 1], got {self.elite_frac}")
         if self.local_std <= 0 or self.cem_min_std <= 0:
             raise ValueError("SearchConfig.local_std / cem_min_std: must be > 0")
+        if self.branch_sources < 0:
+            raise ValueError(f"SearchConfig.branch_sources: must be >= 0, got {self.branch_sources}")
         return self
 
 
@@ -69,6 +84,7 @@ class Candidate:
     score: float = -np.inf
     accepted: np.ndarray | None = None  # the verified sequence (prefix + hold) if successful
     origin: str = "sample"
+    best_step: int = -1  # step of the best score seen (where a branch continues)
 
 
 def _lift(seq: np.ndarray, delta: float, tmax: float, clip: bool = False) -> np.ndarray | None:
@@ -82,8 +98,8 @@ def _lift(seq: np.ndarray, delta: float, tmax: float, clip: bool = False) -> np.
 
 def rollout(env: Any, spec: Any, commands: np.ndarray, score_fn: Callable[[Any], float],
             early_stop: bool, hold: int, check: Callable[[Any], bool] | None = None
-            ) -> tuple[np.ndarray | None, float]:
-    """Roll ``commands`` out from reset; (verified sequence or None, best score seen).
+            ) -> tuple[np.ndarray | None, float, int]:
+    """Roll ``commands`` out from reset; (verified sequence or None, best score seen, its step).
 
     ``check(env)`` is a cheap precondition (e.g. enough contacts) before the full success check.
     """
@@ -91,7 +107,7 @@ def rollout(env: Any, spec: Any, commands: np.ndarray, score_fn: Callable[[Any],
 
     cmds = np.asarray(commands, np.float64)
     env.reset(spec)
-    best = -np.inf
+    best, best_t = -np.inf, -1
     T = len(cmds)
     for t in range(T):
         env.step(cmds[t])
@@ -101,20 +117,22 @@ def rollout(env: Any, spec: Any, commands: np.ndarray, score_fn: Callable[[Any],
         if check is not None and not last and not check(env):
             continue
         res = evaluate(spec, env.body_state())
-        best = max(best, score_fn(res))
+        score = score_fn(res)
+        if score > best:
+            best, best_t = score, t
         if not res.success:
             continue
         if last and not early_stop:
-            return cmds.copy(), best
+            return cmds.copy(), best, best_t
         # success: it must survive holding this command for `hold` steps
         snap = env.snapshot()
         for _ in range(hold):
             env.step(cmds[t])
         res2 = evaluate(spec, env.body_state())
         if res2.success and t + 1 + hold <= MAX_STEPS:
-            return np.concatenate([cmds[: t + 1], np.repeat(cmds[t: t + 1], hold, axis=0)]), best
+            return np.concatenate([cmds[: t + 1], np.repeat(cmds[t: t + 1], hold, axis=0)]), best, best_t
         env.restore(snap)
-    return None, best
+    return None, best, best_t
 
 
 def run_search(spec: Any, family: ProfileFamily, rng: np.random.Generator, n: int,
@@ -142,9 +160,15 @@ def run_search(spec: Any, family: ProfileFamily, rng: np.random.Generator, n: in
     lifted: set[int] = set()
     chosen = None
     best_score = -np.inf
+    branches: list[Candidate] = []  # queued continuations of near misses (run first)
+    n_sources = 0
+    tails = getattr(family, "tails", None)
     while stats.rollouts < cfg.max_rollouts:
-        batch: list[Candidate] = []
-        if pool:
+        batch: list[Candidate] = branches[: cfg.batch]  # near-miss continuations go first
+        del branches[: cfg.batch]
+        if batch:
+            pass  # a whole batch of branches; sampling resumes when the queue is empty
+        elif pool:
             # exploit: co-contraction variants of each success once, then local perturbations
             for i, c in enumerate(pool):
                 if i in lifted or c.origin == "cocontraction":
@@ -173,12 +197,21 @@ def run_search(spec: Any, family: ProfileFamily, rng: np.random.Generator, n: in
                 break
             c.commands = np.clip(c.commands, tmin, top)
             stats.rollouts += 1
-            c.accepted, c.score = rollout(env, spec, c.commands, score_fn, cfg.early_stop, cfg.hold, check)
+            c.accepted, c.score, c.best_step = rollout(env, spec, c.commands, score_fn, cfg.early_stop,
+                                                       cfg.hold, check)
             best_score = max(best_score, c.score)
             history.append(c)
             if c.accepted is not None:
                 stats.accepted += 1
                 pool.append(c)
+            elif (tails is not None and cfg.branch_min_score is not None and c.origin != "branch"
+                  and c.score >= cfg.branch_min_score and n_sources < cfg.branch_sources
+                  and c.best_step >= 0):
+                n_sources += 1
+                prefix = c.commands[: c.best_step + 1]
+                for tail in tails(np.asarray(c.commands[c.best_step], np.float64)):
+                    seq = np.concatenate([prefix, np.asarray(tail, np.float64)])[: MAX_STEPS - cfg.hold]
+                    branches.append(Candidate(None, seq, origin="branch"))
         if len(pool) >= n:
             chosen = select_distinct([c.accepted for c in pool], n, thr)
             if chosen is not None:
@@ -191,7 +224,8 @@ def run_search(spec: Any, family: ProfileFamily, rng: np.random.Generator, n: in
             std = np.maximum(elite.std(axis=0), cfg.cem_min_std)
     stats.seconds = time.perf_counter() - t0
     stats.extra.update({"best_score": float(best_score), "successes": len(pool),
-                   "from_cocontraction": sum(c.origin == "cocontraction" for c in pool)})
+                   "from_cocontraction": sum(c.origin == "cocontraction" for c in pool),
+                   "from_branch": sum(c.origin == "branch" for c in pool), "branched": n_sources})
     if chosen is None:
         raise ExpertPlanError(
             f"{spec.condition_id}: {label} found {len(pool)} successful sequences in {stats.rollouts} "

@@ -125,3 +125,33 @@ def test_packing_too_weak_raises() -> None:
     weak = PackingExpert(PackingRanges(peak=(0.02, 0.05), batch=4, max_rollouts=8))
     with pytest.raises(ExpertPlanError):
         weak.plan(spec, np.random.default_rng(0), n=4)
+
+
+def test_grasp_branch_tails_hold_or_release_from_the_stall() -> None:
+    from swim_demos.experts.grasping import TAIL_HOLDS, TAIL_RELEASES, GraspProfiles
+
+    fam = GraspProfiles(side=-1.0, tau_contact=0.03, tmax=0.15)  # right side: active = column 1
+    cmd = np.array([0.02, 0.09])
+    tails = fam.tails(cmd)
+    assert len(tails) == len(TAIL_HOLDS) + len(TAIL_RELEASES)
+    for t in tails:
+        assert t.ndim == 2 and t.shape[1] == 2 and t.min() >= 0 and t.max() <= 0.15 + 1e-12
+    holds, releases = tails[: len(TAIL_HOLDS)], tails[len(TAIL_HOLDS):]
+    np.testing.assert_allclose(holds[0], np.repeat(cmd[None], len(holds[0]), axis=0))  # plain hold
+    assert all(h[0, 1] >= cmd[1] for h in holds) and any(h[0, 1] == pytest.approx(0.15) for h in holds)
+    for r, (frac, _) in zip(releases, TAIL_RELEASES):
+        assert r[0, 1] == pytest.approx(frac * cmd[1]) and r[-1, 1] == pytest.approx(0.15)
+        np.testing.assert_allclose(r[:, 0], cmd[0])  # passive drive untouched
+
+
+def test_search_branches_near_misses_only_when_enabled() -> None:
+    spec = _conditions("grasping")[0]
+    far = replace(spec.target, x=0.02, y=0.25)  # unwrappable: every rollout fails
+    spec = replace(spec, objects=(far,)).validate()
+    for threshold, want in ((None, 0), (-np.inf, 2)):
+        expert = GraspingExpert(SearchConfig(batch=4, max_rollouts=10, branch_min_score=threshold,
+                                             branch_sources=2))
+        with pytest.raises(ExpertPlanError):
+            expert.plan(spec, np.random.default_rng(0), n=4)
+        st = expert.last_search
+        assert st.rollouts == 10 and st.extra["branched"] == want
