@@ -142,15 +142,11 @@ class GraspingExpert:
         from swim_demos import sim
         from swim_demos.experts import quasistatic as qsm
 
-        env = sim.physics_env()
-        qs = qsm.load(env)
         target = spec.target
-        side = 1.0 if target.y >= 0 else -1.0
-        idx = qs.side(side)
-        gaps = qsm.target_gaps(qs, target)[idx]
+        qs, side, idx, gaps = qsm.target_side_gaps(target)
         touching = np.nonzero(gaps <= 0.0)[0]
         k = idx[touching[0]] if touching.size else idx[int(np.argmin(gaps))]
-        tmax = float(env.command_high.min())
+        tmax = sim.torque_range()[1]
         return GraspProfiles(side, float(abs(qs.torques[k])), tmax)
 
     def plan(self, spec: SceneSpec, rng: np.random.Generator, n: int = 4) -> list[np.ndarray]:

@@ -122,3 +122,17 @@ def target_gaps(qs: QuasiStaticMap, target: Any, distal_fraction: float | None =
             gap = gap[arc >= (1.0 - distal_fraction) * arc[-1]]
         out[k] = gap.min()
     return out
+
+
+def target_side_gaps(
+    target: Any, distal_fraction: float | None = None
+) -> tuple[QuasiStaticMap, float, np.ndarray, np.ndarray]:
+    """What the reaching and grasping experts start from: the default model's map, the target's
+    side (+1 left, -1 right), the levels bending towards it (increasing |torque|), and each such
+    level's gap to the target."""
+    from swim_demos import sim
+
+    qs = load(sim.physics_env())
+    side = 1.0 if target.y >= 0 else -1.0
+    idx = qs.side(side)
+    return qs, side, idx, target_gaps(qs, target, distal_fraction)[idx]

@@ -72,12 +72,8 @@ class ReachingExpert:
         from swim_demos import sim
         from swim_demos.experts import quasistatic as qsm
 
-        env = sim.physics_env()
-        qs = qsm.load(env)
         target = spec.target
-        side = 1.0 if target.y >= 0 else -1.0
-        idx = qs.side(side)
-        gaps = qsm.target_gaps(qs, target, REACH_DISTAL_FRACTION)[idx]
+        qs, side, idx, gaps = qsm.target_side_gaps(target, REACH_DISTAL_FRACTION)
         mags = np.abs(qs.torques[idx])
         good = np.nonzero(gaps <= BAND_MARGIN * REACH_MAX_GAP)[0]
         if good.size == 0:
@@ -86,7 +82,7 @@ class ReachingExpert:
         else:  # the first contiguous run: beyond it the body has curled past the target
             run = np.split(good, np.nonzero(np.diff(good) > 1)[0] + 1)[0]
             good = run
-        return ReachProfiles(side, np.sort(mags[good]), float(env.command_high.min()))
+        return ReachProfiles(side, np.sort(mags[good]), sim.torque_range()[1])
 
     def plan(self, spec: SceneSpec, rng: np.random.Generator, n: int = 4) -> list[np.ndarray]:
         if spec.task is not Task.REACHING or spec.target is None:
