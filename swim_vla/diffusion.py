@@ -89,8 +89,13 @@ class DDIMScheduler:
         generator: Optional[torch.Generator] = None,
         device: torch.device | str = "cpu",
     ) -> torch.Tensor:
-        """Run the full reverse chain from N(0, I); ``eps_fn(x_n, n_batch)`` predicts the noise."""
-        x = torch.randn(shape, generator=generator, dtype=torch.float32, device="cpu").to(device)
+        """Run the full reverse chain from N(0, I); ``eps_fn(x_n, n_batch)`` predicts the noise.
+
+        One noise draw of shape ``shape[1:]`` starts every batch item: DDIM is deterministic after
+        it, so an item's sample depends on the seed alone, never on what it is batched with.
+        """
+        x = torch.randn(shape[1:], generator=generator, dtype=torch.float32, device="cpu")
+        x = x.expand(shape).contiguous().to(device)
         for t in self.timesteps.tolist():
             n = torch.full((shape[0],), t, dtype=torch.long, device=device)
             x, _ = self.step(eps_fn(x, n), t, x)

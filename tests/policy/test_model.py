@@ -89,7 +89,11 @@ def test_uniform_eps_loss_single_draw_collapses_conditioning():
     model, _, b, _ = _fit(cfg, ds, 600, lr=1e-3)
     model.eval()
     err, base = _chunk_errors(model, b)
-    assert err > base, (err, base)
+    # every item starts from the same seeded noise, so a model that ignores its condition returns
+    # (nearly) the same chunk for all four items: their spread is far below the targets' spread
+    a, _ = model.predict_normalized(b["images"], b["instructions"], b["tendons"], torch.Generator().manual_seed(0))
+    spread = float((a - a.mean(0, keepdim=True)).abs().mean())
+    assert err > 0.1 and spread < 0.5 * base, (err, base, spread)
 
 
 def test_vsp_head_learns_anchors():
@@ -142,8 +146,9 @@ def test_checkpoint_round_trip_identical_outputs(tmp_path):
     assert not any(k.startswith("vsp.") for k in dep.meta["shapes"])
 
 
-def test_predict_batched_matches_unbatched_and_physical_units(tmp_path):
-    model, norms, ds, d = _saved_policy(tmp_path, method="openvla_oft")
+@pytest.mark.parametrize("method", ["openvla_oft", "swim_vla"])
+def test_predict_batched_matches_unbatched_and_physical_units(tmp_path, method):
+    model, norms, ds, d = _saved_policy(tmp_path, method=method)
     p = Policy.load(d)
     items = [ds[i] for i in range(3)]
     imgs = np.stack([it["image"] for it in items])
