@@ -65,7 +65,7 @@ def evaluate_policy(
     with open(out / "results.jsonl", "w") as fh:
         for task, task_specs in specs.items():
             ok = 0
-            for spec in task_specs:
+            for done, spec in enumerate(task_specs, start=1):
                 t0 = time.perf_counter()
                 res = virtual_rollout(policy, spec, env, execute_steps, max_steps, seed=seed)
                 ok += res.success
@@ -80,7 +80,7 @@ def evaluate_policy(
                 rows.append(row)
                 fh.write(json.dumps(row) + "\n")
                 fh.flush()
-                bar.set_postfix_str(f"{task} {ok}/{len([r for r in rows if r['task'] == task])}")
+                bar.set_postfix_str(f"{task} {ok}/{done}")
                 bar.update(1)
             scores[task] = TaskScore(task, ok, len(task_specs))
     bar.close()
