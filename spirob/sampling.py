@@ -363,11 +363,14 @@ def _valid(spec: SceneSpec) -> bool:
 
 
 def _sample_object_scene(
-    task: Task, rng: np.random.Generator, split: str, phrasing: Phrasing
+    task: Task, rng: np.random.Generator, split: str, phrasing: Phrasing, shape: Shape | None = None
 ) -> SceneSpec:
     shapes, colours = list(Shape), list(Colour)
+    fixed_shape = shape
     for _ in range(MAX_TRIES):
         shape, colour = shapes[rng.integers(len(shapes))], colours[rng.integers(len(colours))]
+        if fixed_shape is not None:
+            shape = fixed_shape
         x, y, size = _target_xy(task, rng, shape)
         aspects = GRASP_REGION.rect_aspect if task is Task.GRASPING else RECT_ASPECT
         target = _random_object(rng, shape, colour, x, y, size, Role.TARGET, aspects)
@@ -450,16 +453,29 @@ def sample_conditions(
 
 
 def get_condition(
-    task: Task | str, split: str, index: int, seed: int = 0, phrasing: Phrasing | str = Phrasing.TRAIN
+    task: Task | str, split: str, index: int, seed: int = 0, phrasing: Phrasing | str = Phrasing.TRAIN,
+    draw: int = 0,
 ) -> SceneSpec:
-    """Condition ``index`` of a split (only that condition's stream is drawn)."""
+    """Condition ``index`` of a split (only that condition's stream is drawn).
+
+    ``draw`` > 0 is a *redraw* of that slot: an independent condition from the same split with
+    the same task variables kept fixed (packing: the direction; reaching/grasping: the target
+    shape), id ``<task>-<split>-<index>.d<draw>``. The demonstration generator fills a training
+    slot whose condition the expert cannot solve with the next redraw, so the per-shape
+    balance of the dataset survives conditions the expert fails on (``swim_demos.generate``).
+    """
     task = Task(task)
     _check_split(split)
     if not isinstance(index, int) or index < 0:
         raise ValueError(f"index: must be a non-negative integer, got {index!r}")
-    rng = np.random.default_rng([int(seed), list(Task).index(task), SPLITS.index(split), index])
+    if not isinstance(draw, int) or draw < 0:
+        raise ValueError(f"draw: must be a non-negative integer, got {draw!r}")
+    key = [int(seed), list(Task).index(task), SPLITS.index(split), index] + ([draw] if draw else [])
+    rng = np.random.default_rng(key)
     if task is Task.PACKING:
         spec = _sample_packing(rng, split, index, Phrasing(phrasing))
     else:
-        spec = _sample_object_scene(task, rng, split, Phrasing(phrasing))
-    return replace(spec, condition_id=f"{task.value}-{split}-{index:04d}").validate()
+        shape = get_condition(task, split, index, seed, phrasing).target.shape if draw else None
+        spec = _sample_object_scene(task, rng, split, Phrasing(phrasing), shape)
+    cid = f"{task.value}-{split}-{index:04d}" + (f".d{draw}" if draw else "")
+    return replace(spec, condition_id=cid).validate()

@@ -24,6 +24,10 @@ def register(subparsers: Any) -> None:
     g.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     g.add_argument("--seed", type=int, default=0, help="base seed of the experts' search")
     g.add_argument("--per-condition", type=int, default=4, help="trajectories per condition")
+    g.add_argument("--max-draws", type=int, default=12,
+                   help="conditions tried per training slot before it is recorded as failed: a slot "
+                        "whose condition the expert cannot solve is redrawn (same split, same "
+                        "shape/direction); 1 = never redraw (default 12)")
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
     g.set_defaults(func=_generate)
 
@@ -49,6 +53,7 @@ def _generate(args: argparse.Namespace) -> int:
 
     cfg = GenerateConfig(out=args.out, tasks=tuple(args.task or TASKS), conditions=args.conditions,
                          workers=args.workers, seed=args.seed, n_per_condition=args.per_condition,
+                         max_draws=args.max_draws,
                          progress=not args.no_progress)
     try:
         run = generate(cfg)

@@ -7,6 +7,13 @@ re-check success on the replayed final state, and commit the condition atomicall
 (``swim_demos.writer``). Workers are separate processes (spawned, each with its own MuJoCo/EGL
 context); the parent only schedules, shows a progress bar and rebuilds index + stats at the end.
 
+Redraws: when the expert cannot solve a slot's condition, the slot is filled with the sampler's
+next redraw of it (``spirob.sampling.get_condition(..., draw=k)``: same split, same shape or
+direction), up to ``max_draws`` draws. The dataset keeps the paper's counts and its per-shape
+balance; every draw tried is recorded in the slot's ``condition.json`` (``draws``) and counted in
+the run summary, so how often the expert failed stays visible. The test split is never redrawn
+(the expert's test success, measured by ``swim-flow demos report``, is on the sampler's own list).
+
 Determinism: the expert's rng for a condition is seeded from (base seed, condition id) only, so
 the result does not depend on worker count or scheduling order; the index is written in the
 sampler's condition order. Resume: conditions already complete on disk are skipped; temp dirs of
@@ -48,6 +55,8 @@ class GenerateConfig:
     n_per_condition: int = 4
     split: str = "train"
     sampler_seed: int = 0  # the condition split's seed (spirob.sampling); keep 0 = paper splits
+    #: Conditions tried per slot (the slot's own + redraws) before it is recorded as failed.
+    max_draws: int = 12
     progress: bool = True
 
     def validate(self) -> "GenerateConfig":
@@ -60,6 +69,8 @@ class GenerateConfig:
             raise ValueError(f"conditions: must be >= 1, got {self.conditions}")
         if self.workers < 1:
             raise ValueError(f"workers: must be >= 1, got {self.workers}")
+        if self.max_draws < 1:
+            raise ValueError(f"max_draws: must be >= 1, got {self.max_draws}")
         if self.n_per_condition < 1:
             raise ValueError(f"n_per_condition: must be >= 1, got {self.n_per_condition}")
         if self.split not in ("train", "test"):
@@ -69,7 +80,7 @@ class GenerateConfig:
     def identity(self) -> dict[str, Any]:
         """The settings that must match for a resume to be valid."""
         return {"seed": self.seed, "n_per_condition": self.n_per_condition, "split": self.split,
-                "sampler_seed": self.sampler_seed}
+                "sampler_seed": self.sampler_seed, "max_draws": self.max_draws}
 
 
 def condition_seed(base_seed: int, condition_id: str) -> int:
@@ -80,12 +91,31 @@ def condition_seed(base_seed: int, condition_id: str) -> int:
 
 @dataclass
 class Job:
+    """One slot: its first-draw condition (``spec``) and how to redraw it."""
+
     task: str
     order: int
     spec: dict[str, Any]
-    seed: int
+    seed: int  # the generation's base seed (each draw's rng: condition_seed(seed, its id))
     n: int
     out: str
+    index: int = 0
+    split: str = "train"
+    sampler_seed: int = 0
+    max_draws: int = 1
+
+    @property
+    def slot(self) -> str:
+        return self.spec["condition_id"]
+
+    def draw(self, k: int) -> Any:
+        """The slot's k-th condition (0 = its own)."""
+        from spirob.sampling import get_condition
+        from spirob.scene import SceneSpec
+
+        if k == 0:
+            return SceneSpec.from_dict(self.spec)
+        return get_condition(self.task, self.split, self.index, self.sampler_seed, draw=k)
 
 
 # ----- worker side ------------------------------------------------------------------------------
@@ -102,26 +132,49 @@ def _render_env():
     return _WORKER_ENV["render"]
 
 
-def run_condition(job: Job) -> dict[str, Any]:
-    """Plan, replay with rendering, verify and commit one condition; returns a timing summary."""
-    from spirob.scene import SceneSpec
-    from swim_demos import sim
-    from swim_demos.experts.base import ExpertPlanError, check_plan, get_expert, min_pairwise_distance
+def _plan_slot(job: Job, tmin: float, tmax: float) -> tuple[Any, list, float, str | None, dict, list]:
+    """Plan the slot's draws in turn until one yields ``job.n`` distinct verified sequences.
 
-    spec = SceneSpec.from_dict(job.spec)
+    Returns (spec, sequences, min distance, error, search stats summed over the draws, draws).
+    """
+    from swim_demos.experts.base import ExpertPlanError, check_plan, get_expert
+
+    expert = get_expert(job.task)
+    draws: list[dict[str, Any]] = []
+    total: dict[str, Any] = {}
+    for k in range(job.max_draws):
+        spec = job.draw(k)
+        seed = condition_seed(job.seed, spec.condition_id)
+        try:
+            seqs = expert.plan(spec, np.random.default_rng(seed), n=job.n)
+            dmin = check_plan(seqs, job.n, tmin, tmax, where=f"{job.task} expert on {spec.condition_id}")
+            error = None
+        except ExpertPlanError as exc:
+            seqs, dmin, error = [], float("nan"), str(exc)
+        search = expert.last_search.to_dict() if expert.last_search is not None else {}
+        for key in ("rollouts", "accepted", "seconds"):
+            total[key] = total.get(key, 0) + search.get(key, 0)
+        draws.append({"condition_id": spec.condition_id, "seed": seed, "error": error,
+                      "rollouts": search.get("rollouts", 0)})
+        total["acceptance_rate"] = total["accepted"] / total["rollouts"] if total["rollouts"] else 0.0
+        if error is None:
+            return spec, seqs, dmin, None, {**search, **total}, draws
+    return spec, [], float("nan"), error, {**search, **total}, draws
+
+
+def run_condition(job: Job) -> dict[str, Any]:
+    """Plan (redrawing if need be), replay with rendering, verify and commit one slot."""
+    from swim_demos import sim
+    from swim_demos.experts.base import ExpertPlanError
+
     render_env = _render_env()
     tmin, tmax = sim.torque_range(render_env)
-    expert = get_expert(job.task)
-    rng = np.random.default_rng(job.seed)
-    summary: dict[str, Any] = {"condition_id": spec.condition_id, "task": job.task, "status": "ok"}
     t0 = time.perf_counter()
-    try:
-        seqs = expert.plan(spec, rng, n=job.n)
-        dmin = check_plan(seqs, job.n, tmin, tmax, where=f"{job.task} expert on {spec.condition_id}")
-        error = None
-    except ExpertPlanError as exc:
-        seqs, dmin, error = [], float("nan"), str(exc)
-    search = expert.last_search.to_dict() if expert.last_search is not None else {}
+    spec, seqs, dmin, error, search, draws = _plan_slot(job, tmin, tmax)
+    seed = draws[-1]["seed"]
+    spec_dict = spec.to_dict()
+    summary: dict[str, Any] = {"condition_id": spec.condition_id, "slot": job.slot, "task": job.task,
+                               "status": "ok", "draws": len(draws)}
     summary["search_seconds"] = time.perf_counter() - t0
     summary["search"] = search
 
@@ -145,7 +198,8 @@ def run_condition(job: Job) -> dict[str, Any]:
                     f"on the rendered replay ({result.reason}); the expert is not deterministic or "
                     f"uses a different env configuration")
             writer.end_episode(obs.image, obs.backbone, {
-                "task": job.task, "instruction": spec.instruction, "seed": job.seed, "spec": job.spec,
+                "task": job.task, "instruction": spec.instruction, "seed": seed, "spec": spec_dict,
+                "slot": job.slot, "draw": len(draws) - 1,
                 "success": bool(result.success), "success_metrics": _plain(result.metrics),
                 "final_tendons": np.asarray(obs.tendons, float).tolist(),
                 "final_anchors": np.asarray(obs.anchors, float).tolist(),
@@ -160,7 +214,8 @@ def run_condition(job: Job) -> dict[str, Any]:
         if error is not None:
             summary["status"], summary["error"] = "failed", error
         writer.commit({
-            "task": job.task, "order": job.order, "seed": job.seed, "spec": job.spec,
+            "task": job.task, "order": job.order, "seed": seed, "spec": spec_dict,
+            "slot": job.slot, "draws": draws,
             "status": summary["status"], "error": error, "n_requested": job.n,
             "min_pairwise_distance": dmin, "search": search,
             "commands": [np.asarray(s, float).tolist() for s in seqs],
@@ -196,9 +251,10 @@ def plan_jobs(cfg: GenerateConfig) -> list[Job]:
     jobs: list[Job] = []
     for task in cfg.tasks:
         specs = sample_conditions(task, cfg.split, n=cfg.conditions, seed=cfg.sampler_seed)
+        n_draws = cfg.max_draws if cfg.split == "train" else 1
         for i, spec in enumerate(specs):
-            jobs.append(Job(task, len(jobs), spec.to_dict(), condition_seed(cfg.seed, spec.condition_id),
-                            cfg.n_per_condition, cfg.out))
+            jobs.append(Job(task, len(jobs), spec.to_dict(), cfg.seed, cfg.n_per_condition, cfg.out,
+                            index=i, split=cfg.split, sampler_seed=cfg.sampler_seed, max_draws=n_draws))
     return jobs
 
 
@@ -248,8 +304,8 @@ def _generate_locked(cfg: GenerateConfig, root: Path) -> dict[str, Any]:
     manifest = _open_manifest(cfg)
     removed = remove_partial(root)
     jobs = plan_jobs(cfg)
-    done = completed_conditions(root)
-    todo = [j for j in jobs if j.spec["condition_id"] not in done]
+    done = filled_slots(root)
+    todo = [j for j in jobs if j.slot not in done]
     t_start = time.perf_counter()
     summaries: list[dict[str, Any]] = []
     if removed:
@@ -286,10 +342,11 @@ def finalize(root: Path, jobs: list[Job], manifest: dict[str, Any],
     """Rebuild index and stats from what is on disk and record a run summary in the manifest."""
     from swim_demos.stats import stats_from_disk, write_stats
 
-    order = [j.spec["condition_id"] for j in jobs]
+    slots = filled_slots(root)
+    order = [slots.get(j.slot, j.slot) for j in jobs]
     entries = rebuild_index(root, order)
     done = completed_conditions(root)
-    missing = [c for c in order if c not in done]
+    missing = [j.slot for j in jobs if j.slot not in slots]
     if entries:
         write_stats(root, stats_from_disk(root))
     run = summarize(done, summaries, wall)
@@ -307,13 +364,21 @@ def finalize(root: Path, jobs: list[Job], manifest: dict[str, Any],
     return run
 
 
+def filled_slots(root: Path) -> dict[str, str]:
+    """slot id -> id of the condition that filled it, for every complete condition on disk."""
+    return {meta.get("slot", cid): cid for cid, meta in completed_conditions(root).items()}
+
+
 def summarize(done: dict[str, dict[str, Any]], summaries: list[dict[str, Any]], wall: float) -> dict[str, Any]:
     """Acceptance rates (from all complete conditions) and this run's timing split."""
     per_task: dict[str, dict[str, Any]] = {}
     for meta in done.values():
         t = per_task.setdefault(meta["task"], {"conditions": 0, "failed": 0, "episodes": 0,
-                                               "rollouts": 0, "accepted": 0})
+                                               "rollouts": 0, "accepted": 0, "redrawn": 0, "draws": 0})
         t["conditions"] += 1
+        n_draws = len(meta.get("draws", [None]))
+        t["draws"] += n_draws
+        t["redrawn"] += n_draws > 1 and meta["status"] == "ok"
         t["failed"] += meta["status"] != "ok"
         t["episodes"] += len(meta["episodes"])
         t["rollouts"] += meta["search"].get("rollouts", 0)
@@ -333,10 +398,12 @@ def summarize(done: dict[str, dict[str, Any]], summaries: list[dict[str, Any]], 
 
 
 def format_summary(run: dict[str, Any], root: Path | None = None) -> str:
-    lines = [f"{'task':<10}{'conds':>6}{'failed':>7}{'episodes':>9}{'rollouts':>9}{'accept':>8}"]
+    lines = [f"{'task':<10}{'conds':>6}{'failed':>7}{'redrawn':>8}{'draws':>6}{'episodes':>9}"
+             f"{'rollouts':>9}{'accept':>8}"]
     for task, t in sorted(run["per_task"].items()):
         acc = "-" if t["acceptance_rate"] is None else f"{100 * t['acceptance_rate']:.0f}%"
-        lines.append(f"{task:<10}{t['conditions']:>6}{t['failed']:>7}{t['episodes']:>9}{t['rollouts']:>9}{acc:>8}")
+        lines.append(f"{task:<10}{t['conditions']:>6}{t['failed']:>7}{t.get('redrawn', 0):>8}"
+                     f"{t.get('draws', t['conditions']):>6}{t['episodes']:>9}{t['rollouts']:>9}{acc:>8}")
     lines.append(
         f"this run: {run['conditions_this_run']} conditions in {run['wall_seconds']:.1f} s wall; "
         f"worker time: search {run['search_seconds']:.1f} s, replay {run['replay_seconds']:.1f} s "

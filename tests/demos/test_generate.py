@@ -182,15 +182,64 @@ def test_torch_dataloader_batches_samples(packing_ds: Path) -> None:
 
 
 def test_failed_search_is_recorded_not_retried(tmp_path: Path) -> None:
-    """An expert that cannot succeed yields a 'failed' condition with no episodes, and a resume
-    does not redo it (the search is deterministic)."""
+    """An expert that cannot succeed on any draw yields a 'failed' slot with no episodes that
+    lists every draw tried, and a resume does not redo it (the search is deterministic)."""
     from swim_demos.experts.base import register_expert
     from swim_demos.experts.packing import PackingExpert, PackingRanges
-    from swim_demos.generate import Job, finalize, plan_jobs, run_condition
+    from swim_demos.generate import Job, filled_slots, finalize, plan_jobs, run_condition
     from swim_demos.writer import create_manifest
 
     weak = PackingRanges(peak=(0.01, 0.02), batch=3, max_rollouts=3)  # far too weak to curl
     register_expert("packing", lambda: PackingExpert(weak))
+    try:
+        cfg = GenerateConfig(out=str(tmp_path), tasks=("packing",), conditions=1, max_draws=3,
+                             progress=False)
+        manifest = create_manifest(tmp_path, cfg.identity())
+        (job,) = plan_jobs(cfg)
+        summary = run_condition(job)
+    finally:
+        from swim_demos.experts import base
+
+        base._FACTORIES.clear()
+    assert summary["status"] == "failed" and "not 4" in summary["error"] and summary["draws"] == 3
+    (meta,) = completed_conditions(tmp_path).values()
+    assert meta["status"] == "failed" and meta["episodes"] == [] and meta["search"]["accepted"] == 0
+    assert [d["condition_id"] for d in meta["draws"]] == [
+        "packing-train-0000", "packing-train-0000.d1", "packing-train-0000.d2"]
+    assert meta["search"]["rollouts"] == 9  # summed over the three draws
+    assert isinstance(job, Job) and filled_slots(tmp_path) == {job.slot: meta["condition_id"]}
+    run = finalize(tmp_path, [job], manifest, [summary], 0.0)
+    assert run["per_task"]["packing"]["failed"] == 1
+
+
+class _FailsFirstDraw:
+    """The real packing expert, except that it gives up on every slot's own (first) draw."""
+
+    def __init__(self) -> None:
+        from swim_demos.experts.packing import PackingExpert
+
+        self.inner = PackingExpert()
+        self.task = self.inner.task
+        self.last_search = None
+
+    def plan(self, spec, rng, n=4):
+        from swim_demos.experts.base import ExpertPlanError, SearchStats
+
+        if ".d" not in spec.condition_id:
+            self.last_search = SearchStats(rollouts=1)
+            raise ExpertPlanError(f"{spec.condition_id}: refused by the test expert")
+        out = self.inner.plan(spec, rng, n)
+        self.last_search = self.inner.last_search
+        return out
+
+
+def test_unsolved_slot_is_filled_by_a_redraw_and_resume_keeps_it(tmp_path: Path) -> None:
+    from spirob.scene import SceneSpec
+    from swim_demos.experts.base import register_expert
+    from swim_demos.generate import filled_slots, finalize, plan_jobs, run_condition
+    from swim_demos.writer import create_manifest
+
+    register_expert("packing", _FailsFirstDraw)
     try:
         cfg = GenerateConfig(out=str(tmp_path), tasks=("packing",), conditions=1, progress=False)
         manifest = create_manifest(tmp_path, cfg.identity())
@@ -200,12 +249,20 @@ def test_failed_search_is_recorded_not_retried(tmp_path: Path) -> None:
         from swim_demos.experts import base
 
         base._FACTORIES.clear()
-    assert summary["status"] == "failed" and "not 4" in summary["error"]
-    meta = completed_conditions(tmp_path)[job.spec["condition_id"]]
-    assert meta["status"] == "failed" and meta["episodes"] == [] and meta["search"]["accepted"] == 0
-    assert isinstance(job, Job)
-    run = finalize(tmp_path, [job], manifest, [summary], 0.0)
-    assert run["per_task"]["packing"]["failed"] == 1
+    assert summary["status"] == "ok" and summary["draws"] == 2
+    assert filled_slots(tmp_path) == {"packing-train-0000": "packing-train-0000.d1"}
+    finalize(tmp_path, [job], manifest, [summary], 0.0)
+    ds = DemoDataset(tmp_path)
+    assert len(ds.episodes) == 4
+    first = SceneSpec.from_dict(job.spec)
+    for e in ds.episodes:
+        spec = SceneSpec.from_dict(e["spec"])
+        assert e["condition_id"] == spec.condition_id == "packing-train-0000.d1" and e["draw"] == 1
+        assert e["slot"] == "packing-train-0000" and e["success"] is True
+        assert spec.direction == first.direction and spec.robot != first.robot  # same slot, new draw
+    # a resume sees the slot as filled: nothing is redone (no workers are even started)
+    run = generate(cfg)
+    assert run["conditions_this_run"] == 0 and run["per_task"]["packing"]["redrawn"] == 1
 
 
 def test_second_generation_into_same_folder_is_refused(tmp_path: Path) -> None:

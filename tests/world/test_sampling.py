@@ -167,3 +167,21 @@ def test_bad_arguments_name_the_problem():
         sample_conditions("packing", "train", n=1, phrasing="poetic")
     with pytest.raises(ValueError, match="direction"):
         make_instruction("packing")
+    with pytest.raises(ValueError, match="draw"):
+        get_condition("grasping", "train", 0, draw=-1)
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_redraws_keep_the_slot_variables_and_the_split(task):
+    """A redraw is a new condition of the same split with the slot's shape (or direction)."""
+    first = get_condition(task, "train", 3)
+    draws = [get_condition(task, "train", 3, draw=k) for k in (1, 2)]
+    assert [d.condition_id for d in draws] == [f"{task.value}-train-0003.d1", f"{task.value}-train-0003.d2"]
+    assert draws[0] == get_condition(task, "train", 3, draw=1)  # reproducible
+    assert get_condition(task, "train", 3, draw=0) == first  # draw 0 is the slot's own condition
+    for d in draws:
+        assert split_of_cell(task, condition_key(d)) == "train"
+        if task is Task.PACKING:
+            assert d.direction == first.direction and d.robot != first.robot
+        else:
+            assert d.target.shape == first.target.shape and (d.target.x, d.target.y) != (first.target.x, first.target.y)
