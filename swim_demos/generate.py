@@ -172,6 +172,8 @@ def run_condition(job: Job) -> dict[str, Any]:
     t0 = time.perf_counter()
     spec, seqs, dmin, error, search, draws = _plan_slot(job, tmin, tmax)
     seed = draws[-1]["seed"]
+    if error is not None:  # a failed slot is recorded under its own id and condition
+        spec, seed = job.draw(0), draws[0]["seed"]
     spec_dict = spec.to_dict()
     summary: dict[str, Any] = {"condition_id": spec.condition_id, "slot": job.slot, "task": job.task,
                                "status": "ok", "draws": len(draws)}

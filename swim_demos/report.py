@@ -129,9 +129,13 @@ def summary_table(ds: Any, manifest: dict[str, Any], tests: list[dict[str, Any]]
     done = completed_conditions(ds.root)
     by_task: dict[str, dict[str, Any]] = {}
     for meta in done.values():
-        t = by_task.setdefault(meta["task"], {"conds": 0, "failed": 0, "dmin": [], "roll": 0, "acc": 0})
+        t = by_task.setdefault(meta["task"], {"conds": 0, "failed": 0, "dmin": [], "roll": 0, "acc": 0,
+                                              "redrawn": 0, "draws": 0})
         t["conds"] += 1
         t["failed"] += meta["status"] != "ok"
+        n_draws = len(meta.get("draws", [None]))
+        t["draws"] += n_draws
+        t["redrawn"] += n_draws > 1 and meta["status"] == "ok"
         if meta["status"] == "ok":
             t["dmin"].append(meta["min_pairwise_distance"])
         t["roll"] += meta["search"].get("rollouts", 0)
@@ -140,9 +144,9 @@ def summary_table(ds: Any, manifest: dict[str, Any], tests: list[dict[str, Any]]
     for e in ds.episodes:
         lens.setdefault(e["task"], []).append(e["length"])
     test_by = {r["task"]: r for r in tests}
-    lines = ["| task | train cond. | failed | traj. | steps (mean) | min pairwise dist. (N m, worst) "
-             "| expert acceptance | expert test success |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = ["| task | train cond. | failed | redrawn (draws tried) | traj. | steps (mean) "
+             "| min pairwise dist. (N m, worst) | expert acceptance | expert test success |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for task in sorted(by_task):
         t = by_task[task]
         r = test_by.get(task)
@@ -150,7 +154,8 @@ def summary_table(ds: Any, manifest: dict[str, Any], tests: list[dict[str, Any]]
                 and r["n"] else "not measured")
         acc = f"{100 * t['acc'] / t['roll']:.0f}% of {t['roll']}" if t["roll"] else "-"
         L = lens.get(task, [0])
-        lines.append(f"| {task} | {t['conds']} | {t['failed']} | {len(L)} | {np.mean(L):.1f} | "
+        lines.append(f"| {task} | {t['conds']} | {t['failed']} | {t['redrawn']} ({t['draws']}) | "
+                     f"{len(L)} | {np.mean(L):.1f} | "
                      f"{min(t['dmin']) if t['dmin'] else float('nan'):.4f} | {acc} | {test} |")
     size = sum(p.stat().st_size for p in ds.root.rglob("*") if p.is_file())
     lines.append("")

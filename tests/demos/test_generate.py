@@ -202,8 +202,8 @@ def test_failed_search_is_recorded_not_retried(tmp_path: Path) -> None:
 
         base._FACTORIES.clear()
     assert summary["status"] == "failed" and "not 4" in summary["error"] and summary["draws"] == 3
-    (meta,) = completed_conditions(tmp_path).values()
-    assert meta["status"] == "failed" and meta["episodes"] == [] and meta["search"]["accepted"] == 0
+    meta = completed_conditions(tmp_path)["packing-train-0000"]  # under the slot's own id
+    assert meta["spec"] == job.spec and meta["status"] == "failed" and meta["episodes"] == [] and meta["search"]["accepted"] == 0
     assert [d["condition_id"] for d in meta["draws"]] == [
         "packing-train-0000", "packing-train-0000.d1", "packing-train-0000.d2"]
     assert meta["search"]["rollouts"] == 9  # summed over the three draws
