@@ -24,10 +24,10 @@ def register(subparsers: Any) -> None:
     g.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     g.add_argument("--seed", type=int, default=0, help="base seed of the experts' search")
     g.add_argument("--per-condition", type=int, default=4, help="trajectories per condition")
-    g.add_argument("--max-draws", type=int, default=12,
+    g.add_argument("--max-draws", type=int, default=24,
                    help="conditions tried per training slot before it is recorded as failed: a slot "
                         "whose condition the expert cannot solve is redrawn (same split, same "
-                        "shape/direction); 1 = never redraw (default 12)")
+                        "shape/direction); 1 = never redraw; a resume with a larger value retries the failed slots (default 24)")
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
     g.set_defaults(func=_generate)
 

@@ -25,6 +25,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
 import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -56,7 +57,7 @@ class GenerateConfig:
     split: str = "train"
     sampler_seed: int = 0  # the condition split's seed (spirob.sampling); keep 0 = paper splits
     #: Conditions tried per slot (the slot's own + redraws) before it is recorded as failed.
-    max_draws: int = 12
+    max_draws: int = 24
     progress: bool = True
 
     def validate(self) -> "GenerateConfig":
@@ -78,9 +79,11 @@ class GenerateConfig:
         return self
 
     def identity(self) -> dict[str, Any]:
-        """The settings that must match for a resume to be valid."""
+        """The settings that must match for a resume to be valid. ``max_draws`` is not one of
+        them: draws are deterministic, so a slot filled at draw k is the same under any larger
+        cap, and a resume with a larger cap retries just the slots that failed."""
         return {"seed": self.seed, "n_per_condition": self.n_per_condition, "split": self.split,
-                "sampler_seed": self.sampler_seed, "max_draws": self.max_draws}
+                "sampler_seed": self.sampler_seed}
 
 
 def condition_seed(base_seed: int, condition_id: str) -> int:
@@ -307,6 +310,12 @@ def _generate_locked(cfg: GenerateConfig, root: Path) -> dict[str, Any]:
     removed = remove_partial(root)
     jobs = plan_jobs(cfg)
     done = filled_slots(root)
+    metas = completed_conditions(root)
+    retry = [j for j in jobs if j.slot in done and _retry_failed(metas[done[j.slot]], j)]
+    for j in retry:  # failed with fewer draws than now allowed: redo the slot from draw 0
+        shutil.rmtree(root / fmt.CONDITIONS / fmt.condition_dirname(done.pop(j.slot)))
+    if retry:
+        print(f"resume: retrying {len(retry)} failed slot(s) with up to {cfg.max_draws} draws", file=sys.stderr)
     todo = [j for j in jobs if j.slot not in done]
     t_start = time.perf_counter()
     summaries: list[dict[str, Any]] = []
@@ -364,6 +373,10 @@ def finalize(root: Path, jobs: list[Job], manifest: dict[str, Any],
     })
     fmt.write_json_atomic(root / fmt.MANIFEST, manifest)
     return run
+
+
+def _retry_failed(meta: dict[str, Any], job: Job) -> bool:
+    return meta["status"] != "ok" and len(meta.get("draws", [None])) < job.max_draws
 
 
 def filled_slots(root: Path) -> dict[str, str]:

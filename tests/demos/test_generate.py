@@ -210,6 +210,12 @@ def test_failed_search_is_recorded_not_retried(tmp_path: Path) -> None:
     assert isinstance(job, Job) and filled_slots(tmp_path) == {job.slot: meta["condition_id"]}
     run = finalize(tmp_path, [job], manifest, [summary], 0.0)
     assert run["per_task"]["packing"]["failed"] == 1
+    # the same cap again: the failed slot is final; a larger cap retries it (now with the real expert)
+    assert generate(cfg)["conditions_this_run"] == 0
+    run = generate(GenerateConfig(out=str(tmp_path), tasks=("packing",), conditions=1, max_draws=4,
+                                  workers=1, progress=False))
+    assert run["conditions_this_run"] == 1 and run["per_task"]["packing"]["failed"] == 0
+    assert filled_slots(tmp_path) == {job.slot: job.slot}  # solved at its own first draw
 
 
 class _FailsFirstDraw:
