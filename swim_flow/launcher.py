@@ -90,8 +90,7 @@ class Launcher:
         if not opts.no_record and (rec.enabled or opts.record):
             p = opts.record or rec.path or str(Path(rec.dir) / f"{df.name}-{stamp}.rrd")
             self.recording_path = Path(p)
-        self._ready: set[str] = set()
-        self._ready_cond = threading.Condition()
+        self._ready = T.LivelinessSet()
         self._stats_lock = threading.Lock()
         self._signals: list[int] = []  # signals received (handler appends; main loop acts)
         self._hurry = threading.Event()  # second Ctrl-C: skip the nodes' grace period
@@ -123,7 +122,7 @@ class Launcher:
                                        "connect": list(z.connect), "multicast": z.multicast_scouting})
         lv = self.session.liveliness()
         self._subs = [
-            lv.declare_subscriber(T.ready_key(self.run_id), self._on_ready, history=True),
+            lv.declare_subscriber(T.ready_key(self.run_id), self._ready.on_sample, history=True),
             self.session.declare_subscriber(T.stats_key(self.run_id), self._on_stats),
         ]
         import zenoh
@@ -132,17 +131,6 @@ class Launcher:
         # (publishers default to CongestionControl.DROP) and must overtake queued frames
         self.ctl = self.session.declare_publisher(T.ctl_key(self.run_id), congestion_control=zenoh.CongestionControl.BLOCK,
                                                   priority=zenoh.Priority.INTERACTIVE_HIGH, express=True)
-
-    def _on_ready(self, sample: Any) -> None:
-        import zenoh
-
-        name = str(sample.key_expr).rsplit("/", 1)[-1]
-        with self._ready_cond:
-            if sample.kind == zenoh.SampleKind.PUT:
-                self._ready.add(name)
-            else:
-                self._ready.discard(name)
-            self._ready_cond.notify_all()
 
     def _on_stats(self, sample: Any) -> None:
         name = str(sample.key_expr).rsplit("/", 1)[-1]
@@ -233,14 +221,9 @@ class Launcher:
 
     def _wait_ready(self, names: set[str], timeout: float, procs_to_watch: list[subprocess.Popen]) -> set[str]:
         """Wait until ``names`` are ready; give up early on a stop signal or a dead process."""
-        deadline = time.monotonic() + timeout
-        with self._ready_cond:
-            while not names <= self._ready:
-                if (self._signals or time.monotonic() > deadline
-                        or any(pp.poll() is not None for pp in procs_to_watch)):
-                    break
-                self._ready_cond.wait(0.05)
-            return names - self._ready
+        self._ready.wait(lambda: names <= self._ready.names, timeout, poll=0.05,
+                         give_up=lambda: bool(self._signals) or any(pp.poll() is not None for pp in procs_to_watch))
+        return self._ready.missing(names)
 
     # ------------------------------------------------------------------ signals
     def _on_signal(self, signum: int, frame: Any) -> None:
@@ -325,8 +308,7 @@ class Launcher:
                 if p.restart_at is not None and now >= p.restart_at:
                     p.restart_at = None
                     self._start_node(p.id)
-                    with self._ready_cond:
-                        self._ready.discard(p.id)
+                    self._ready.discard(p.id)
                     p.state = "running"
                     continue
                 if p.popen is None or p.state in ("done", "failed", "restarting"):

@@ -84,8 +84,7 @@ class Node:
         self._timers: list[threading.Thread] = []
         self._started = threading.Event()
         self._stop_seen = threading.Event()  # STOP arrived (also before the run started)
-        self._alive: set[str] = set()
-        self._alive_cond = threading.Condition()
+        self._alive = T.LivelinessSet()  # its cond also guards _started / _stop_seen
         self._finished_cleanly = False
         cc = cfg.get("congestion_control", "block")
 
@@ -106,7 +105,7 @@ class Node:
                 self._subs.append(self._session.declare_subscriber(key, self._make_cb(port, maxlen, inp.get("drop", "oldest"))))
         self._subs.append(self._session.declare_subscriber(T.ctl_key(self.run_id), self._on_ctl))
         lv = self._session.liveliness()
-        self._subs.append(lv.declare_subscriber(T.alive_key(self.run_id), self._on_alive, history=True))
+        self._subs.append(lv.declare_subscriber(T.alive_key(self.run_id), self._alive.on_sample, history=True))
         self._subs.append(lv.declare_subscriber(T.started_key(self.run_id), self._on_started, history=True))
         self._stats_pub = self._session.declare_publisher(T.stats_key(self.run_id, self.id))
         self._tokens = [lv.declare_token(T.alive_key(self.run_id, self.id))]
@@ -135,30 +134,19 @@ class Node:
             return
         if cmd == "stop":
             self._push_ctl(Event(EventType.STOP))
-            with self._alive_cond:
+            with self._alive.cond:
                 self._stop_seen.set()
-                self._alive_cond.notify_all()
+                self._alive.cond.notify_all()
         elif cmd == "event" and msg.get("node") in {i.get("node") for i in self._inputs.values()}:
             kind = EventType.UPSTREAM_RESTARTED if msg.get("kind") == "restarted" else EventType.UPSTREAM_FAILED
             for port, inp in self._inputs.items():
                 if inp.get("node") == msg["node"]:
                     self._push_ctl(Event(kind, id=port, value=msg.get("text"), upstream=msg["node"]))
 
-    def _on_alive(self, sample: Any) -> None:
-        import zenoh
-
-        name = str(sample.key_expr).rsplit("/", 1)[-1]
-        with self._alive_cond:
-            if sample.kind == zenoh.SampleKind.PUT:
-                self._alive.add(name)
-            else:
-                self._alive.discard(name)
-            self._alive_cond.notify_all()
-
     def _on_started(self, sample: Any) -> None:
-        with self._alive_cond:
+        with self._alive.cond:
             self._started.set()
-            self._alive_cond.notify_all()
+            self._alive.cond.notify_all()
 
     def _push_ctl(self, ev: Event) -> None:
         with self._lock:
@@ -174,23 +162,16 @@ class Node:
         """
         need = set(self._cfg.get("wait_for", []))
         deadline = time.monotonic() + timeout
-        with self._alive_cond:
-            while not need <= self._alive:
-                if self._stop_seen.is_set():
-                    return False
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise TimeoutError(f"peers not reachable: {sorted(need - self._alive)}")
-                self._alive_cond.wait(min(left, 0.2))
+        stopped = self._stop_seen.is_set
+        if not self._alive.wait(lambda: need <= self._alive.names, timeout, give_up=stopped):
+            if stopped():
+                return False
+            raise TimeoutError(f"peers not reachable: {sorted(self._alive.missing(need))}")
         self._tokens.append(self._session.liveliness().declare_token(T.ready_key(self.run_id, self.id)))
-        with self._alive_cond:
-            while not self._started.is_set():
-                if self._stop_seen.is_set():
-                    return False
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise TimeoutError("the launcher did not start the run")
-                self._alive_cond.wait(min(left, 0.2))
+        if not self._alive.wait(self._started.is_set, deadline - time.monotonic(), give_up=stopped):
+            if stopped():
+                return False
+            raise TimeoutError("the launcher did not start the run")
         for port, inp in self._inputs.items():
             if inp.get("period_s") is not None:
                 t = threading.Thread(target=self._timer, args=(port, float(inp["period_s"])), daemon=True)

@@ -13,7 +13,9 @@ import os
 import signal
 import socket
 import sys
-from typing import Any
+import threading
+import time
+from typing import Any, Callable
 
 PREFIX = "swim"
 
@@ -73,6 +75,50 @@ def open_session(cfg: dict) -> Any:
 
     return zenoh.open(make_config(cfg.get("mode", "peer"), cfg.get("listen"), cfg.get("connect"),
                                   cfg.get("multicast", False)))
+
+
+class LivelinessSet:
+    """The node ids whose liveliness tokens under one key expression are alive right now.
+
+    ``on_sample`` is the zenoh liveliness-subscriber callback (PUT adds, DELETE removes the last
+    key segment). ``cond`` is public so that an owner can guard its own start-up flags with the
+    same condition and be woken by either; ``wait`` blocks until a predicate on the set holds.
+    """
+
+    def __init__(self) -> None:
+        self.names: set[str] = set()
+        self.cond = threading.Condition()
+
+    def on_sample(self, sample: Any) -> None:
+        import zenoh
+
+        name = str(sample.key_expr).rsplit("/", 1)[-1]
+        with self.cond:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.names.add(name)
+            else:
+                self.names.discard(name)
+            self.cond.notify_all()
+
+    def discard(self, name: str) -> None:
+        with self.cond:
+            self.names.discard(name)
+
+    def missing(self, need: set[str]) -> set[str]:
+        with self.cond:
+            return need - self.names
+
+    def wait(self, done: Callable[[], bool], timeout: float, give_up: Callable[[], bool] = lambda: False,
+             poll: float = 0.2) -> bool:
+        """Wait (holding ``cond``) until ``done()``; False on ``give_up()`` or after ``timeout`` s."""
+        deadline = time.monotonic() + timeout
+        with self.cond:
+            while not done():
+                left = deadline - time.monotonic()
+                if give_up() or left <= 0:
+                    return False
+                self.cond.wait(min(left, poll))
+            return True
 
 
 def die_with_parent(expected_ppid: int | None) -> None:
