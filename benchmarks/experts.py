@@ -4,8 +4,9 @@ time of the full default dataset, and the experts' success rate on the *test* co
     .venv/bin/python benchmarks/experts.py [--task grasping] [--conditions N] [--test N]
         [--render-seconds-per-traj S] [--workers 2]
 
-Train: every (or the first N) training condition is planned with n=4 exactly as the generator
-does (seed from the condition id). Test: one sequence per test condition (n=1), the upper bound
+Train: every (or the first N) training slot's own condition is planned with n=4 exactly as the
+generator does (seed from the condition id); the generator's redraws of failed slots are not
+tried here, so "planned" is the first-draw rate (docs/dataset.md, "Slots and redraws"). Test: one sequence per test condition (n=1), the upper bound
 for a policy. The projection adds the measured per-trajectory replay+render+write cost
 (``--render-seconds-per-traj``, from benchmarks/demos.py) and divides by the worker count.
 """
