@@ -30,6 +30,12 @@ log = logging.getLogger("recorder")
 VIEW_OF_TYPE = {"image": "image", "points2d": "points", "array": "series", "text": "text", "record": "doc"}
 
 
+#: Queued messages at which the recorder says it is falling behind (then again at each doubling).
+#: Nothing is dropped - a recording must be complete - so a backlog costs memory, and the user
+#: should know before it costs the machine.
+BACKLOG_WARN = 1000
+
+
 class Recorder:
     def __init__(self, cfg: dict) -> None:
         import rerun as rr
@@ -45,6 +51,7 @@ class Recorder:
         self.counts = {name: 0 for name in self.topics}
         self.rejected = 0
         self.unrecorded = 0  # received, but still queued when the drain cap ran out
+        self._backlog_warned = BACKLOG_WARN // 2  # warn at BACKLOG_WARN queued, then at each doubling
         self.q: queue.SimpleQueue = queue.SimpleQueue()
         self.stop = threading.Event()
         self._series_named: set[str] = set()
@@ -125,6 +132,17 @@ class Recorder:
             return "series" if body.data.ndim <= 1 and body.data.size <= 64 else "tensor"
         return VIEW_OF_TYPE[body.TYPE]
 
+    def check_backlog(self) -> int | None:
+        """Warn (once per doubling) when the queue holds BACKLOG_WARN or more messages; returns
+        the backlog it warned about, else None."""
+        n = self.q.qsize()
+        if n < 2 * self._backlog_warned:
+            return None
+        self._backlog_warned = n
+        log.warning("falling behind: %d received messages are waiting to be written (nothing is dropped; "
+                    "memory grows until the recorder catches up)", n)
+        return n
+
     #: after SIGTERM: wait this long for in-flight messages once the queue is empty
     QUIET_S = 0.3
     #: after SIGTERM: hard cap on draining the backlog (the launcher SIGKILLs after 10 s)
@@ -144,6 +162,7 @@ class Recorder:
             now = time.monotonic()
             if now - last_stats > 0.5:
                 stats_pub.put(msgpack.packb({"counts": self.counts}))
+                self.check_backlog()
                 last_stats = now
             if self.stop.is_set():
                 stop_seen = stop_seen or now
