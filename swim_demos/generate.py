@@ -16,7 +16,7 @@ the run summary, so how often the expert failed stays visible. The test split is
 
 Determinism: the expert's rng for a condition is seeded from (base seed, condition id) only, so
 the result does not depend on worker count or scheduling order; the index is written in the
-sampler's condition order. Resume: conditions already complete on disk are skipped; temp dirs of
+sampler's slot order. Resume: slots already filled on disk are skipped; temp dirs of
 killed workers are deleted; a manifest with a different config is refused.
 """
 
@@ -135,11 +135,23 @@ def _render_env():
     return _WORKER_ENV["render"]
 
 
-def _plan_slot(job: Job, tmin: float, tmax: float) -> tuple[Any, list, float, str | None, dict, list]:
-    """Plan the slot's draws in turn until one yields ``job.n`` distinct verified sequences.
+@dataclass
+class SlotPlan:
+    """What planning a slot gave: the condition used, its sequences (none if every draw failed)
+    and the draws tried on the way."""
 
-    Returns (spec, sequences, min distance, error, search stats summed over the draws, draws).
-    """
+    spec: Any
+    seed: int  # the expert seed of ``spec``
+    sequences: list
+    min_distance: float
+    error: str | None
+    search: dict[str, Any]  # the last draw's stats with rollouts/accepted/seconds summed over all
+    draws: list[dict[str, Any]]
+
+
+def _plan_slot(job: Job, tmin: float, tmax: float) -> SlotPlan:
+    """Plan the slot's draws in turn until one yields ``job.n`` distinct verified sequences; a
+    slot that fails every draw is reported with its own (first) condition."""
     from swim_demos.experts.base import ExpertPlanError, check_plan, get_expert
 
     expert = get_expert(job.task)
@@ -157,12 +169,12 @@ def _plan_slot(job: Job, tmin: float, tmax: float) -> tuple[Any, list, float, st
         search = expert.last_search.to_dict() if expert.last_search is not None else {}
         for key in ("rollouts", "accepted", "seconds"):
             total[key] = total.get(key, 0) + search.get(key, 0)
+        total["acceptance_rate"] = total["accepted"] / total["rollouts"] if total["rollouts"] else 0.0
         draws.append({"condition_id": spec.condition_id, "seed": seed, "error": error,
                       "rollouts": search.get("rollouts", 0)})
-        total["acceptance_rate"] = total["accepted"] / total["rollouts"] if total["rollouts"] else 0.0
         if error is None:
-            return spec, seqs, dmin, None, {**search, **total}, draws
-    return spec, [], float("nan"), error, {**search, **total}, draws
+            return SlotPlan(spec, seed, seqs, dmin, None, {**search, **total}, draws)
+    return SlotPlan(job.draw(0), draws[0]["seed"], [], float("nan"), error, {**search, **total}, draws)
 
 
 def run_condition(job: Job) -> dict[str, Any]:
@@ -173,13 +185,12 @@ def run_condition(job: Job) -> dict[str, Any]:
     render_env = _render_env()
     tmin, tmax = sim.torque_range(render_env)
     t0 = time.perf_counter()
-    spec, seqs, dmin, error, search, draws = _plan_slot(job, tmin, tmax)
-    seed = draws[-1]["seed"]
-    if error is not None:  # a failed slot is recorded under its own id and condition
-        spec, seed = job.draw(0), draws[0]["seed"]
+    plan = _plan_slot(job, tmin, tmax)
+    spec, seed, seqs, dmin, error, search = (plan.spec, plan.seed, plan.sequences, plan.min_distance,
+                                             plan.error, plan.search)
     spec_dict = spec.to_dict()
     summary: dict[str, Any] = {"condition_id": spec.condition_id, "slot": job.slot, "task": job.task,
-                               "status": "ok", "draws": len(draws)}
+                               "status": "ok", "draws": len(plan.draws)}
     summary["search_seconds"] = time.perf_counter() - t0
     summary["search"] = search
 
@@ -204,7 +215,7 @@ def run_condition(job: Job) -> dict[str, Any]:
                     f"uses a different env configuration")
             writer.end_episode(obs.image, obs.backbone, {
                 "task": job.task, "instruction": spec.instruction, "seed": seed, "spec": spec_dict,
-                "slot": job.slot, "draw": len(draws) - 1,
+                "slot": job.slot, "draw": len(plan.draws) - 1,
                 "success": bool(result.success), "success_metrics": _plain(result.metrics),
                 "final_tendons": np.asarray(obs.tendons, float).tolist(),
                 "final_anchors": np.asarray(obs.anchors, float).tolist(),
@@ -220,7 +231,7 @@ def run_condition(job: Job) -> dict[str, Any]:
             summary["status"], summary["error"] = "failed", error
         writer.commit({
             "task": job.task, "order": job.order, "seed": seed, "spec": spec_dict,
-            "slot": job.slot, "draws": draws,
+            "slot": job.slot, "draws": plan.draws,
             "status": summary["status"], "error": error, "n_requested": job.n,
             "min_pairwise_distance": dmin, "search": search,
             "commands": [np.asarray(s, float).tolist() for s in seqs],
