@@ -22,8 +22,10 @@ def test_liveliness_set_tracks_tokens_and_waits() -> None:
         assert not alive.wait(lambda: False, 30.0, give_up=lambda: True)
         # a token declared while we wait wakes the waiter
         tokens = {}
-        threading.Timer(0.2, lambda: tokens.update(a=lv.declare_token(T.alive_key("lvtest", "a")))).start()
+        timer = threading.Timer(0.2, lambda: tokens.update(a=lv.declare_token(T.alive_key("lvtest", "a"))))
+        timer.start()
         assert alive.wait(lambda: "a" in alive.names, 10.0)
+        timer.join()  # the token may be seen before declare_token has returned in the timer thread
         tokens["b"] = lv.declare_token(T.alive_key("lvtest", "b"))
         assert alive.wait(lambda: {"a", "b"} <= alive.names, 10.0) and alive.missing({"a", "b"}) == set()
         tokens.pop("a").undeclare()
