@@ -27,7 +27,8 @@ def register(subparsers: Any) -> None:
     g.add_argument("--max-draws", type=int, default=24,
                    help="conditions tried per training slot before it is recorded as failed: a slot "
                         "whose condition the expert cannot solve is redrawn (same split, same "
-                        "shape/direction); 1 = never redraw; a resume with a larger value retries the failed slots (default 24)")
+                        "shape/direction); 1 = never redraw; a resume with a larger value "
+                        "retries the failed slots (default 24)")
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
     g.set_defaults(func=_generate)
 
