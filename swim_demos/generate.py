@@ -320,8 +320,8 @@ def _generate_locked(cfg: GenerateConfig, root: Path) -> dict[str, Any]:
     manifest = _open_manifest(cfg)
     removed = remove_partial(root)
     jobs = plan_jobs(cfg)
-    done = filled_slots(root)
     metas = completed_conditions(root)
+    done = filled_slots(metas)
     retry = [j for j in jobs if j.slot in done and _retry_failed(metas[done[j.slot]], j)]
     for j in retry:  # failed with fewer draws than now allowed: redo the slot from draw 0
         shutil.rmtree(root / fmt.CONDITIONS / fmt.condition_dirname(done.pop(j.slot)))
@@ -364,10 +364,10 @@ def finalize(root: Path, jobs: list[Job], manifest: dict[str, Any],
     """Rebuild index and stats from what is on disk and record a run summary in the manifest."""
     from swim_demos.stats import stats_from_disk, write_stats
 
-    slots = filled_slots(root)
+    done = completed_conditions(root)
+    slots = filled_slots(done)
     order = [slots.get(j.slot, j.slot) for j in jobs]
     entries = rebuild_index(root, order)
-    done = completed_conditions(root)
     missing = [j.slot for j in jobs if j.slot not in slots]
     if entries:
         write_stats(root, stats_from_disk(root))
@@ -386,31 +386,42 @@ def finalize(root: Path, jobs: list[Job], manifest: dict[str, Any],
     return run
 
 
+def _n_draws(meta: dict[str, Any]) -> int:
+    return len(meta.get("draws", [None]))  # conditions written before redraws: one draw
+
+
 def _retry_failed(meta: dict[str, Any], job: Job) -> bool:
-    return meta["status"] != "ok" and len(meta.get("draws", [None])) < job.max_draws
+    return meta["status"] != "ok" and _n_draws(meta) < job.max_draws
 
 
-def filled_slots(root: Path) -> dict[str, str]:
-    """slot id -> id of the condition that filled it, for every complete condition on disk."""
-    return {meta.get("slot", cid): cid for cid, meta in completed_conditions(root).items()}
+def filled_slots(done: dict[str, dict[str, Any]]) -> dict[str, str]:
+    """slot id -> id of the condition that filled it, from ``completed_conditions(root)``."""
+    return {meta.get("slot", cid): cid for cid, meta in done.items()}
 
 
-def summarize(done: dict[str, dict[str, Any]], summaries: list[dict[str, Any]], wall: float) -> dict[str, Any]:
-    """Acceptance rates (from all complete conditions) and this run's timing split."""
+def tally(done: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per task, from ``completed_conditions(root)``: conditions, failed, redrawn slots, draws
+    tried, episodes, rollouts, accepted and the acceptance rate (generation summary and report)."""
     per_task: dict[str, dict[str, Any]] = {}
     for meta in done.values():
         t = per_task.setdefault(meta["task"], {"conditions": 0, "failed": 0, "episodes": 0,
                                                "rollouts": 0, "accepted": 0, "redrawn": 0, "draws": 0})
+        ok = meta["status"] == "ok"
         t["conditions"] += 1
-        n_draws = len(meta.get("draws", [None]))
-        t["draws"] += n_draws
-        t["redrawn"] += n_draws > 1 and meta["status"] == "ok"
-        t["failed"] += meta["status"] != "ok"
+        t["failed"] += not ok
+        t["draws"] += _n_draws(meta)
+        t["redrawn"] += ok and _n_draws(meta) > 1
         t["episodes"] += len(meta["episodes"])
         t["rollouts"] += meta["search"].get("rollouts", 0)
         t["accepted"] += meta["search"].get("accepted", 0)
     for t in per_task.values():
         t["acceptance_rate"] = t["accepted"] / t["rollouts"] if t["rollouts"] else None
+    return per_task
+
+
+def summarize(done: dict[str, dict[str, Any]], summaries: list[dict[str, Any]], wall: float) -> dict[str, Any]:
+    """Acceptance rates (from all complete conditions) and this run's timing split."""
+    per_task = tally(done)
     frames = sum(s.get("frames", 0) for s in summaries)
     tot = lambda k: sum(s.get(k, 0.0) for s in summaries)  # noqa: E731
     return {

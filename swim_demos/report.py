@@ -124,22 +124,15 @@ def contact_sheet(ds: Any, path: Path) -> Path:
 
 def summary_table(ds: Any, manifest: dict[str, Any], tests: list[dict[str, Any]]) -> str:
     """Markdown table: per task conditions, trajectories, lengths, distinctness, acceptance, test rate."""
+    from swim_demos.generate import tally
     from swim_demos.writer import completed_conditions
 
     done = completed_conditions(ds.root)
-    by_task: dict[str, dict[str, Any]] = {}
+    by_task = tally(done)
+    dmins: dict[str, list[float]] = {}
     for meta in done.values():
-        t = by_task.setdefault(meta["task"], {"conds": 0, "failed": 0, "dmin": [], "roll": 0, "acc": 0,
-                                              "redrawn": 0, "draws": 0})
-        t["conds"] += 1
-        t["failed"] += meta["status"] != "ok"
-        n_draws = len(meta.get("draws", [None]))
-        t["draws"] += n_draws
-        t["redrawn"] += n_draws > 1 and meta["status"] == "ok"
         if meta["status"] == "ok":
-            t["dmin"].append(meta["min_pairwise_distance"])
-        t["roll"] += meta["search"].get("rollouts", 0)
-        t["acc"] += meta["search"].get("accepted", 0)
+            dmins.setdefault(meta["task"], []).append(meta["min_pairwise_distance"])
     lens: dict[str, list[int]] = {}
     for e in ds.episodes:
         lens.setdefault(e["task"], []).append(e["length"])
@@ -152,11 +145,11 @@ def summary_table(ds: Any, manifest: dict[str, Any], tests: list[dict[str, Any]]
         r = test_by.get(task)
         test = (f"{r['successes']}/{r['n']} ({100 * r['success_rate']:.0f}%)" if r and r.get("available")
                 and r["n"] else "not measured")
-        acc = f"{100 * t['acc'] / t['roll']:.0f}% of {t['roll']}" if t["roll"] else "-"
+        acc = f"{100 * t['acceptance_rate']:.0f}% of {t['rollouts']}" if t["rollouts"] else "-"
         L = lens.get(task, [0])
-        lines.append(f"| {task} | {t['conds']} | {t['failed']} | {t['redrawn']} ({t['draws']}) | "
-                     f"{len(L)} | {np.mean(L):.1f} | "
-                     f"{min(t['dmin']) if t['dmin'] else float('nan'):.4f} | {acc} | {test} |")
+        dmin = min(dmins[task]) if dmins.get(task) else float("nan")
+        lines.append(f"| {task} | {t['conditions']} | {t['failed']} | {t['redrawn']} ({t['draws']}) | "
+                     f"{len(L)} | {np.mean(L):.1f} | {dmin:.4f} | {acc} | {test} |")
     size = sum(p.stat().st_size for p in ds.root.rglob("*") if p.is_file())
     lines.append("")
     lines.append(f"{len(ds.episodes)} episodes, {len(ds)} samples, {size / 2**20:.1f} MiB, "

@@ -207,7 +207,7 @@ def test_failed_search_is_recorded_not_retried(tmp_path: Path) -> None:
     assert [d["condition_id"] for d in meta["draws"]] == [
         "packing-train-0000", "packing-train-0000.d1", "packing-train-0000.d2"]
     assert meta["search"]["rollouts"] == 9  # summed over the three draws
-    assert isinstance(job, Job) and filled_slots(tmp_path) == {job.slot: meta["condition_id"]}
+    assert isinstance(job, Job) and filled_slots(completed_conditions(tmp_path)) == {job.slot: meta["condition_id"]}
     run = finalize(tmp_path, [job], manifest, [summary], 0.0)
     assert run["per_task"]["packing"]["failed"] == 1
     # the same cap again: the failed slot is final; a larger cap retries it (now with the real expert)
@@ -215,7 +215,7 @@ def test_failed_search_is_recorded_not_retried(tmp_path: Path) -> None:
     run = generate(GenerateConfig(out=str(tmp_path), tasks=("packing",), conditions=1, max_draws=4,
                                   workers=1, progress=False))
     assert run["conditions_this_run"] == 1 and run["per_task"]["packing"]["failed"] == 0
-    assert filled_slots(tmp_path) == {job.slot: job.slot}  # solved at its own first draw
+    assert filled_slots(completed_conditions(tmp_path)) == {job.slot: job.slot}  # solved at its own first draw
 
 
 class _FailsFirstDraw:
@@ -256,7 +256,7 @@ def test_unsolved_slot_is_filled_by_a_redraw_and_resume_keeps_it(tmp_path: Path)
 
         base._FACTORIES.clear()
     assert summary["status"] == "ok" and summary["draws"] == 2
-    assert filled_slots(tmp_path) == {"packing-train-0000": "packing-train-0000.d1"}
+    assert filled_slots(completed_conditions(tmp_path)) == {"packing-train-0000": "packing-train-0000.d1"}
     finalize(tmp_path, [job], manifest, [summary], 0.0)
     ds = DemoDataset(tmp_path)
     assert len(ds.episodes) == 4
