@@ -363,14 +363,12 @@ def _valid(spec: SceneSpec) -> bool:
 
 
 def _sample_object_scene(
-    task: Task, rng: np.random.Generator, split: str, phrasing: Phrasing, shape: Shape | None = None
+    task: Task, rng: np.random.Generator, split: str, phrasing: Phrasing, keep_shape: Shape | None = None
 ) -> SceneSpec:
     shapes, colours = list(Shape), list(Colour)
-    fixed_shape = shape
     for _ in range(MAX_TRIES):
-        shape, colour = shapes[rng.integers(len(shapes))], colours[rng.integers(len(colours))]
-        if fixed_shape is not None:
-            shape = fixed_shape
+        drawn, colour = shapes[rng.integers(len(shapes))], colours[rng.integers(len(colours))]
+        shape = drawn if keep_shape is None else keep_shape  # a redraw keeps the slot's shape
         x, y, size = _target_xy(task, rng, shape)
         aspects = GRASP_REGION.rect_aspect if task is Task.GRASPING else RECT_ASPECT
         target = _random_object(rng, shape, colour, x, y, size, Role.TARGET, aspects)
