@@ -292,6 +292,15 @@ class Node:
         self.stats_out[port] += 1
 
     @property
+    def zenoh_endpoints(self) -> list[str]:
+        """Endpoints this run's processes connect to (the launcher's hub first).
+
+        For nodes that open a Zenoh session of their own for something else (e.g. the
+        ``swim_zenoh`` CAN bus) and want it to stay on this run's loopback hub.
+        """
+        return list(self._cfg.get("zenoh", {}).get("connect", []))
+
+    @property
     def params_dict(self) -> dict:
         return dict(self._cfg.get("params", {}))
 
