@@ -12,6 +12,7 @@ import hashlib
 import os
 from collections import OrderedDict
 from dataclasses import dataclass
+from typing import Callable
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; must precede the mujoco import
 
@@ -167,10 +168,17 @@ def build(
     spec: SceneSpec | None,
     params: SpiRobParams | None = None,
     style: RenderStyle | None = None,
+    transform: Callable[[str], str] | None = None,
 ) -> BuiltScene:
-    """Compile (or fetch from the cache) the model of a scene."""
+    """Compile (or fetch from the cache) the model of a scene.
+
+    ``transform`` edits the MJCF text before compiling (a physical twin adds its own camera and a
+    calibration board this way); the cache key is the text that was compiled.
+    """
     p = params or SpiRobParams()
     xml = scene_xml(spec, p, style)
+    if transform is not None:
+        xml = transform(xml)
     key = hashlib.sha1(xml.encode()).hexdigest()
     hit = _CACHE.get(key)
     if hit is None:

@@ -16,6 +16,7 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from dataclasses import dataclass, field  # noqa: E402
+from typing import Callable  # noqa: E402
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
@@ -71,8 +72,10 @@ class SpiRobEnv:
         render: bool = True,
         image_size: int = 256,
         style: RenderStyle | None = None,
+        scene_transform: Callable[[str], str] | None = None,
     ) -> None:
         self.params = (params or SpiRobParams()).validate()
+        self.scene_transform = scene_transform
         self.style = (style or RenderStyle()).validate()
         if not isinstance(image_size, int) or not 16 <= image_size <= 1024:
             raise ValueError(f"image_size: must be an integer in [16, 1024], got {image_size!r}")
@@ -114,7 +117,7 @@ class SpiRobEnv:
             raise TypeError(f"reset: expected a SceneSpec, got {type(spec).__name__}")
         spec.validate()
         q0 = self._reset_joints(spec)
-        built = build(spec, self.params, self.style)
+        built = build(spec, self.params, self.style, self.scene_transform)
         if self._built is None or built.key != self._built.key:
             self._built = built
             self.model = built.model
