@@ -1,0 +1,200 @@
+"""can_motor: the tendon motors over CAN (ODrive CANSimple 0.6.x), a thin loop over swim_hardware.
+
+Same node on the rig (``interface: socketcan, channel: can0``) and on the twin (``swim_zenoh``).
+Arms the axes, then on every ``tick`` sends the current torque to every axis (which also feeds
+the ODrive watchdog) and publishes tendon lengths and the torques actually sent. Whatever ends
+the run (STOP / Ctrl-C, SIGTERM, a failed commands source, a heartbeat loss, an axis error, an
+exception) ends in zero torque and IDLE on every axis, then the bus is shut down.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from swim_flow import NodeSpec, Port, param
+from swim_flow.messages import Array, Record, Text
+
+
+@dataclass
+class Params:
+    interface: str = param("swim_zenoh", "python-can interface: swim_zenoh (twin), socketcan (rig), ...")
+    channel: str = param("twin", "python-can channel (swim_zenoh channel name, or e.g. can0)")
+    endpoint: str = param("", "swim_zenoh only: Zenoh endpoint of the bus; empty = this run's hub")
+    bitrate: int = param(1000000, "CAN bitrate, bit/s", ge=10000, le=8000000)
+    node_ids: list[int] = param(default_factory=lambda: [0, 1], help="ODrive node ids: left, right tendon")
+    spool_radius: float = param(0.008, "spool radius, m", ge=1e-4)
+    torque_min: float = param(0.0, "lowest torque sent, N m (0: tendons only pull)")
+    torque_max: float = param(0.15, "highest torque sent, N m")
+    home_lengths: list[float] = param(
+        default_factory=lambda: [0.25, 0.25],
+        help="tendon lengths (m) at the reset pose, where the axes are armed; measure them on the rig")
+    heartbeat_timeout_s: float = param(0.5, "fault when an axis sends no heartbeat for this long, s", ge=0.05)
+    arm_timeout_s: float = param(2.0, "time allowed for the axes to confirm closed loop, s", ge=0.1)
+    play: int = param(0, "rows of each command_chunk to play (0 = all; 8 = first 8 of 15); sequences play whole", ge=0)
+    on_empty: str = param("hold", "when nothing is left to play: hold the last torque, or zero", choices=("hold", "zero"))
+    finish_when_done: bool = param(False, "return once a command_sequence has been played (after settle_s)")
+    settle_s: float = param(0.5, "wait after a finished sequence before returning, s", ge=0.0)
+    can_log: str = param("recordings/{run_id}-{node}-can.log",
+                         "candump .log of all CAN traffic ({run_id}, {node} are filled in); empty = no log")
+
+
+SPEC = NodeSpec(
+    description="Drives the tendon motors (ODrive CANSimple over python-can): arms, plays torque commands "
+                "at the tick rate with clamping, publishes tendon lengths, idles the motors on any stop.",
+    params=Params,
+    inputs={
+        "tick": Port("control timer (10 Hz): each tick sends the current torque to every axis", timer=True),
+        "commands": Port("torques (N, axes) N m, kind command_chunk or command_sequence; a new message "
+                         "replaces what was not yet played", (Array,)),
+    },
+    outputs={
+        "tendons": Port("tendon lengths (axes,) m, each tick", (Array,)),
+        "executed": Port("torques actually sent this tick (axes,) N m", (Array,)),
+        "state": Port("axis states, errors, heartbeat ages, CAN counters (~1 Hz and at the end)", (Record,)),
+        "done": Port("a command sequence finished", (Text,)),
+    },
+)
+
+KINDS = ("command_chunk", "command_sequence")
+
+
+def commands_rows(value: Array, n_axes: int, play: int) -> list[list[float]]:
+    """The rows of a commands message to play; ValueError naming what is wrong with it."""
+    import numpy as np
+
+    if value.kind not in KINDS:
+        raise ValueError(f"kind {value.kind!r} is not one of {list(KINDS)}")
+    data = np.asarray(value.data)
+    if data.ndim != 2 or data.shape[1] != n_axes or data.shape[0] == 0:
+        raise ValueError(f"shape {tuple(data.shape)}, expected (N, {n_axes}) with N >= 1")
+    if not np.issubdtype(data.dtype, np.number) or np.issubdtype(data.dtype, np.complexfloating):
+        raise ValueError(f"dtype {data.dtype} is not real numeric")
+    data = data.astype(np.float64)
+    if not np.isfinite(data).all():
+        bad = np.argwhere(~np.isfinite(data))[0]
+        raise ValueError(f"row {bad[0]} column {bad[1]} is {data[tuple(bad)]}")
+    if value.kind == "command_chunk" and play:
+        data = data[:play]
+    return data.tolist()
+
+
+def log_path(template: str, run_id: str, node_id: str) -> str | None:
+    if not template:
+        return None
+    try:
+        return template.format(run_id=run_id, node=node_id)
+    except (KeyError, IndexError, ValueError) as exc:
+        raise ValueError(f"can_log {template!r}: only {{run_id}} and {{node}} may be filled in ({exc})") from None
+
+
+def open_bus(params: Params, run_endpoints: list[str]):
+    """The python-can bus the params describe (swim_zenoh gets an endpoint, the run's hub by default)."""
+    import can
+
+    kw = {"interface": params.interface, "channel": params.channel, "bitrate": params.bitrate}
+    if params.interface == "swim_zenoh":
+        from swim_hardware.can_zenoh import resolve_endpoint
+
+        kw["endpoint"] = resolve_endpoint(params.endpoint, run_endpoints)
+    elif params.endpoint:
+        raise ValueError(f"endpoint is only for interface swim_zenoh, not {params.interface!r}")
+    return can.Bus(**kw)
+
+
+def run(node, params: Params) -> None:
+    from swim_hardware.odrive.driver import DriverConfig, TorqueDriver
+
+    n = len(params.node_ids)
+    names = ["left", "right"] if n == 2 else [f"axis{i}" for i in range(n)]
+    config = DriverConfig(node_ids=tuple(params.node_ids), home_lengths=tuple(params.home_lengths),
+                          names=tuple(names), spool_radius=params.spool_radius, torque_min=params.torque_min,
+                          torque_max=params.torque_max, heartbeat_timeout=params.heartbeat_timeout_s,
+                          arm_timeout=params.arm_timeout_s)
+    path = log_path(params.can_log, node.run_id, node.id)
+    bus = open_bus(params, node.zenoh_endpoints)
+    driver = None
+    try:
+        driver = TorqueDriver(bus, config, log_path=path, log_channel=params.channel)
+        driver.arm()
+        node.logger.info("armed nodes %s on %s; CAN log %s", params.node_ids, bus.channel_info, path or "off")
+        _loop(node, params, driver, names)
+    finally:
+        try:
+            if driver is not None:
+                driver.idle()
+                confirmed = driver.wait_idle(0.3)
+                st = driver.status()
+                c = st["can"]
+                node.logger.info("motors idle (%s); CAN traffic: tx %d rx %d malformed %d",
+                                 "confirmed by heartbeats" if confirmed else "NOT confirmed",
+                                 c["tx"], c["rx"], c["malformed"])
+                driver.close()
+                try:
+                    node.send_output("state", Record(st, schema="can_motor_state"))
+                except Exception as exc:  # the run may be closing down
+                    node.logger.debug("final state not published: %s", exc)
+        finally:
+            bus.shutdown()
+
+
+def _loop(node, params: Params, driver, names: list[str]) -> None:
+    """Play commands at the tick rate until STOP, a finished sequence, or a fault (raised)."""
+    import collections
+    import time
+
+    n = driver.n
+    pending: collections.deque = collections.deque()
+    current = [0.0] * n
+    kind = None  # kind of the message being played
+    played_any = False
+    finish_at = None
+    commands_closed = False
+    last_state = 0.0
+    while True:
+        ev = node.next(timeout=0.05)
+        driver.check()  # a lost heartbeat or an axis error ends the run with that reason
+        now = time.monotonic()
+        if finish_at is not None and now >= finish_at:
+            node.logger.info("sequence played and settled; finishing")
+            return
+        if ev is None:
+            continue
+        if ev.type == "STOP":
+            return
+        if ev.type == "INPUT" and ev.id == "commands":
+            try:
+                rows = commands_rows(ev.value, n, params.play)
+            except ValueError as exc:
+                node.logger.error("refusing commands message (not applied): %s", exc)
+                continue
+            pending.clear()
+            pending.extend(rows)
+            kind, finish_at = ev.value.kind, None
+        elif ev.type == "INPUT" and ev.id == "tick":
+            if pending:
+                current = pending.popleft()
+                played_any = True
+                if not pending and (kind == "command_sequence" or commands_closed):
+                    node.send_output("done", Text(f"played a {kind} to its end"))
+                    if params.finish_when_done:
+                        finish_at = now + params.settle_s
+            elif params.on_empty == "zero":
+                current = [0.0] * n
+            sent = driver.send_torques(current)
+            node.send_output("executed", Array(sent, names=names, units="N m"))
+            lengths = driver.tendon_lengths()
+            if lengths is not None:
+                node.send_output("tendons", Array(lengths, names=names, units="m"))
+            if now - last_state >= 1.0:
+                last_state = now
+                node.send_output("state", Record(driver.status(), schema="can_motor_state"))
+        elif ev.type == "INPUT_CLOSED" and ev.id == "commands":
+            commands_closed = True
+            if not pending and played_any and params.finish_when_done and finish_at is None:
+                finish_at = now + params.settle_s
+        elif ev.type == "UPSTREAM_FAILED":
+            node.logger.error("commands source %s failed (%s): zero torque, idling the motors", ev.upstream, ev.value)
+            return
+        elif ev.type == "UPSTREAM_RESTARTED":
+            node.logger.warning("commands source %s restarted: holding torque per on_empty=%s", ev.upstream,
+                                params.on_empty)
