@@ -396,6 +396,11 @@ class TorqueDriver:
             self._set_fault(reason)
 
     def _on_bus_error(self, exc: Exception) -> None:
+        # a failing bus fails again at once: stop receiving (from the receiver thread itself,
+        # hence timeout=0: nothing to join) instead of spinning on the error
+        notifier = getattr(self, "_notifier", None)
+        if notifier is not None:
+            notifier.stop(timeout=0)
         if not self._closed:
             self._set_fault(f"CAN bus error: {exc}")
 
