@@ -27,6 +27,7 @@ from typing import Callable
 import mujoco
 import numpy as np
 
+from spirob.camera import RenderStyle
 from spirob.env import SpiRobEnv
 from spirob.model import SpiRobParams
 from spirob.scene import SceneSpec
@@ -67,15 +68,26 @@ def twin_params(cfg: TwinConfig, nominal: SpiRobParams | None = None) -> SpiRobP
                    torque_max=p.torque_max * max(kt, 1.0) * 1.05)
 
 
+def twin_style(cfg: TwinConfig, nominal: RenderStyle | None = None) -> RenderStyle:
+    """The lab's light: the nominal room with the twin's light level and direction."""
+    st = nominal or RenderStyle()
+    look = TwinConfig.plain(cfg.look)
+    scale = float(look.get("light_scale", 1.0))
+    return replace(st, light_diffuse=tuple(min(1.0, c * scale) for c in st.light_diffuse),
+                   light_dir=tuple(look.get("light_dir", st.light_dir)))
+
+
 class TwinPlant:
     """Wall-clock physics of the twin robot and the objects a trial laid out."""
 
     def __init__(self, cfg: TwinConfig, scene_transform: Callable[[str], str] | None = None,
-                 nominal: SpiRobParams | None = None, overrun_s: float = 0.010, tick_s: float = 0.004) -> None:
+                 nominal: SpiRobParams | None = None, style: RenderStyle | None = None,
+                 overrun_s: float = 0.010, tick_s: float = 0.004) -> None:
         self.cfg = cfg
         self.nominal = (nominal or SpiRobParams()).validate()
         self.params = twin_params(cfg, self.nominal)
-        self.env = SpiRobEnv(self.params, render=False, scene_transform=scene_transform)
+        self.env = SpiRobEnv(self.params, render=False, style=style or twin_style(cfg),
+                             scene_transform=scene_transform)
         self.lock = threading.RLock()
         self.stats = PlantStats()
         self.overrun_s, self.tick_s = overrun_s, tick_s
@@ -253,6 +265,8 @@ class TwinPlant:
         with self.lock:
             data.qpos[:] = self.env.data.qpos
             data.qvel[:] = self.env.data.qvel
+            data.mocap_pos[:] = self.env.data.mocap_pos
+            data.mocap_quat[:] = self.env.data.mocap_quat
             data.time = self.env.data.time
 
     @property

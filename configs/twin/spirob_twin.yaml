@@ -73,7 +73,9 @@ camera:                        # a Logitech C920-class USB camera above the tabl
   width: {value: 640, range: [640, 640], distribution: fixed, source: "C920 at 640x480"}
   height: {value: 480, range: [480, 480], distribution: fixed, source: "C920 at 640x480"}
   focal_px: {value: 642.0, range: [642.0, 642.0], distribution: fixed, source: "public Logitech C920 calibrations at 640x480: f about 642 px"}
-  distortion: {value: [0.06, -0.2, 0.0, 0.0, 0.0], range: [-0.2, 0.06], distribution: fixed, source: "public Logitech C920 calibrations: k1 about 0.06, k2 about -0.2"}
+  principal_point: {value: [322.6, 236.8], range: [230.0, 330.0], distribution: fixed, source: "public Logitech C920 calibrations: principal point a few px off the image centre"}
+  distortion: {value: [0.06, -0.2, 0.0004, -0.0003, 0.0], range: [-0.2, 0.06], distribution: fixed, source: "public Logitech C920 calibrations: k1 about 0.06, k2 about -0.2, tangential terms below 1e-3"}
+  mount_m: {value: [0.175, 0.0, 1.0], range: [0.0, 1.0], distribution: fixed, source: "the nominal overhead mount: above the centre of the camera window (0.175, 0), 1.0 m over the table"}
   position_offset_m: {value: [0.000747, -0.009058, 0.009741], range: [-0.01, 0.01], distribution: uniform, source: "camera pose error +-1 cm (Tobin et al. 2017, Domain Randomization, arXiv:1703.06907)"}
   tilt_deg: {value: [0.270177, -1.169157, 0.572982], range: [-2.0, 2.0], distribution: uniform, source: "camera mounting tilt/roll of 1-2 deg (Tobin et al. 2017, arXiv:1703.06907)"}
   exposure_gain: {value: 0.985713, range: [0.9, 1.1], distribution: uniform, source: "light level +-10 % (Tobin et al. 2017, arXiv:1703.06907)"}
