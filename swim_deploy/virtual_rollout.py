@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Callable, Protocol
 
 import numpy as np
 
-from spirob.env import SpiRobEnv
+from spirob.env import Observation, SpiRobEnv
 from spirob.scene import SceneSpec
 from spirob.success import SuccessResult, evaluate
 
@@ -52,8 +52,14 @@ def virtual_rollout(
     max_steps: int = MAX_STEPS,
     stop_on_success: bool = True,
     seed: int = 0,
+    on_step: Callable[[Observation, np.ndarray], None] | None = None,
+    on_query: Callable[[Observation, object], None] | None = None,
 ) -> RolloutResult:
-    """Build the complete command sequence for ``spec`` by querying ``policy`` in simulation."""
+    """Build the complete command sequence for ``spec`` by querying ``policy`` in simulation.
+
+    ``on_query(obs, answer)`` sees each query's input and answer, ``on_step(obs, command)`` each
+    executed command and the observation after it (a dataflow node records them this way).
+    """
     if execute_steps < 1:
         raise ValueError(f"execute_steps must be >= 1, got {execute_steps}")
     if max_steps < 1:
@@ -70,6 +76,8 @@ def virtual_rollout(
         queries += 1
         if getattr(out, "anchors", None) is not None:
             anchors.append(np.asarray(out.anchors))
+        if on_query is not None:
+            on_query(obs, out)
         chunk = np.asarray(out.commands, dtype=np.float64)
         if chunk.ndim != 2 or chunk.shape[1] != 2 or chunk.shape[0] < execute_steps:
             raise ValueError(f"policy returned a chunk of shape {chunk.shape}; need (>= {execute_steps}, 2)")
@@ -79,6 +87,8 @@ def virtual_rollout(
             command = np.clip(command, env.command_low, env.command_high)
             obs = env.step(command)
             executed.append(command.astype(np.float32))
+            if on_step is not None:
+                on_step(obs, command)
         if stop_on_success and evaluate(spec, env.body_state()).success:
             done_at = len(executed)
             break

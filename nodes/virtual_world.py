@@ -1,0 +1,129 @@
+"""Virtual-world node: SWIM's iterative virtual rollout against the policy node.
+
+Takes the scene estimated from the first camera frame (``scene``: a SceneSpec record from the
+segmenter), builds it in the nominal MuJoCo world with the predefined object models, and queries
+the policy node (``request`` -> ``reply``) on rendered frames: K of each H-command chunk are
+executed in simulation and appended to U, until the virtual task is complete or ``max_steps``.
+Then the whole sequence U goes out on ``sequence`` (kind ``command_sequence``) and the node
+finishes. The virtual world judges only its own simulated scene; it never sees the robot.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from swim_flow import NodeSpec, Port, param
+from swim_flow.messages import Array, Image, Points2D, Record
+
+
+@dataclass
+class Params:
+    execute: int = param(8, "commands executed per query, K (of H = 15)", ge=1, le=15)
+    max_steps: int = param(100, "longest sequence, in 0.1 s commands", ge=1, le=1000)
+    stop_on_success: bool = param(True, "stop at virtual task completion (SWIM); False: always max_steps")
+    reply_timeout_s: float = param(30.0, "how long to wait for one policy reply", ge=0.1)
+    seed: int = param(0, "seed of the first query")
+
+
+SPEC = NodeSpec(
+    description="Rebuilds the estimated scene in MuJoCo, rolls the policy out virtually, sends the sequence U.",
+    params=Params,
+    inputs={
+        "scene": Port("estimated scene (SceneSpec record)", (Record,)),
+        "reply": Port("policy node's answers", (Record,)),
+    },
+    outputs={
+        "request": Port("queries to the policy node", (Record,)),
+        "frame": Port("rendered virtual scene after each command", (Image,)),
+        "anchors": Port("VSP anchors predicted on the queried frame (normalised)", (Points2D,)),
+        "executed": Port("each command executed in the virtual world", (Array,)),
+        "sequence": Port("the complete command sequence U (T x 2, N m)", (Array,)),
+        "plan": Port("what planning did: steps, queries, time, virtual verdict", (Record,)),
+    },
+)
+
+
+class RemotePolicy:
+    """The ChunkPolicy protocol over the dataflow: send a request, wait for its reply."""
+
+    def __init__(self, node, timeout: float) -> None:
+        self.node, self.timeout, self.n = node, timeout, 0
+        self.stopped = False
+
+    def predict(self, image, instruction, tendon_lengths, seed=None):
+        import time
+
+        self.n += 1
+        self.node.send_output("request", Record({"id": self.n, "image": image, "tendons": tendon_lengths,
+                                                 "instruction": instruction, "seed": seed}, schema="policy_request"))
+        deadline = time.monotonic() + self.timeout
+        while True:
+            ev = self.node.next(timeout=max(0.0, deadline - time.monotonic()))
+            if ev is None:
+                if self.node.stop_requested:
+                    raise InterruptedError("run stopped while waiting for the policy")
+                raise TimeoutError(f"no reply from the policy node to query {self.n} within {self.timeout:g} s")
+            if ev.type == "STOP":
+                raise InterruptedError("run stopped while waiting for the policy")
+            if ev.type == "UPSTREAM_FAILED":
+                raise RuntimeError(f"the policy node failed: {ev.value}")
+            if ev.type == "INPUT" and ev.id == "reply" and ev.value.data.get("id") == self.n:
+                data = ev.value.data
+                if data.get("error"):
+                    raise RuntimeError(f"the policy refused query {self.n}: {data['error']}")
+                return _Answer(data["commands"], data.get("anchors"))
+
+
+@dataclass
+class _Answer:
+    commands: object
+    anchors: object
+
+
+def run(node, params: Params) -> None:
+    import time
+
+    import numpy as np
+
+    from spirob.env import SpiRobEnv
+    from spirob.scene import SceneSpec
+    from swim_deploy.virtual_rollout import virtual_rollout
+
+    spec = None
+    for event in node:
+        if event.type == "INPUT" and event.id == "scene":
+            spec = SceneSpec.from_dict(event.value.data)  # raises SceneSpecError naming the key
+            break
+    if spec is None:
+        node.logger.info("stopped before a scene arrived")
+        return
+    env = SpiRobEnv(render=True)
+    step = [0]
+
+    def on_query(obs, ans) -> None:
+        if ans.anchors is not None:
+            node.send_output("anchors", Points2D(np.asarray(ans.anchors), frame="normalised",
+                                                 labels=["1/4", "1/2", "3/4", "tip"]), sim_time=obs.time)
+
+    def on_step(obs, command) -> None:
+        step[0] += 1
+        node.send_output("executed", Array(np.asarray(command), names=["left", "right"], units="N m"),
+                         sim_time=obs.time)
+        node.send_output("frame", Image(obs.image), sim_time=obs.time)
+
+    obs0 = env.reset(spec)
+    node.send_output("frame", Image(obs0.image), sim_time=0.0)
+    t0 = time.perf_counter()
+    res = virtual_rollout(RemotePolicy(node, params.reply_timeout_s), spec, env, params.execute, params.max_steps,
+                          params.stop_on_success, params.seed, on_step=on_step, on_query=on_query)
+    plan_s = time.perf_counter() - t0
+    U = np.asarray(res.commands, dtype=np.float32)
+    node.send_output("sequence", Array(U, names=["left", "right"], units="N m", kind="command_sequence"))
+    node.send_output("plan", Record({"steps": int(len(U)), "queries": res.queries, "planning_s": plan_s,
+                                     "policy_s": res.policy_seconds, "execution_s": len(U) * 0.1,
+                                     "virtual_success": bool(res.success), "virtual_reason": res.result.reason,
+                                     "condition_id": spec.condition_id, "instruction": spec.instruction},
+                                    schema="swim_plan"))
+    node.logger.info("planned U: %d commands (%.1f s to execute) in %.2f s with %d queries; virtual verdict: %s",
+                     len(U), len(U) * 0.1, plan_s, res.queries, "success" if res.success else res.result.reason)
+    env.close()

@@ -1,0 +1,69 @@
+"""One policy checkpoint serving queries for both deployments, with its latency measured.
+
+Direct deployment queries it on live camera frames (prepared to the policy's 256x256 view) and
+encoder tendon lengths; SWIM's virtual world queries it on rendered frames. ``extra_latency_ms``
+emulates a larger model's inference time (the paper's 7B model: about 700 ms per query): it is
+added after the real forward pass, and every answer reports the latency that was really in force.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+
+@dataclass
+class Answer:
+    """A command chunk, its VSP anchors (diagnostics checkpoints only) and how long it took."""
+
+    commands: np.ndarray  # (H, 2) N m
+    anchors: np.ndarray | None  # (4, 2) normalised coordinates of the view the policy saw
+    view: np.ndarray  # (256, 256, 3) the frame as the policy saw it
+    compute_ms: float
+    extra_ms: float
+
+    @property
+    def total_ms(self) -> float:
+        return self.compute_ms + self.extra_ms
+
+
+class PolicyServer:
+    """``Policy.load`` plus frame preparation, seeding and latency emulation."""
+
+    def __init__(self, checkpoint: str | Path, extra_latency_ms: float = 0.0, seed: int = 0,
+                 prepare: Callable[[np.ndarray], np.ndarray] | None = None, threads: int = 0) -> None:
+        import torch
+
+        from swim_vla.policy import Policy
+
+        if threads > 0:
+            torch.set_num_threads(threads)
+        if extra_latency_ms < 0:
+            raise ValueError(f"extra_latency_ms must be >= 0, got {extra_latency_ms}")
+        self.policy = Policy.load(checkpoint)
+        self.extra_latency_ms = float(extra_latency_ms)
+        self.seed = int(seed)
+        self.prepare = prepare
+        self.queries = 0
+        self.shape = tuple(self.policy.cfg.image_shape)
+
+    def query(self, image: np.ndarray, instruction: str, tendon_lengths: np.ndarray) -> Answer:
+        """Answer one query; raises ``swim_vla.policy.PolicyInputError`` naming a bad input."""
+        t0 = time.perf_counter()
+        view = image
+        if self.prepare is not None and tuple(image.shape) != self.shape:
+            view = self.prepare(image)
+        out = self.policy.predict(view, instruction, np.asarray(tendon_lengths, dtype=np.float32),
+                                  seed=self.seed + self.queries)
+        self.queries += 1
+        compute = (time.perf_counter() - t0) * 1000
+        t1 = time.perf_counter()
+        if self.extra_latency_ms > 0:
+            time.sleep(self.extra_latency_ms / 1000)
+        extra = (time.perf_counter() - t1) * 1000
+        return Answer(np.asarray(out.commands, np.float32), None if out.anchors is None else np.asarray(out.anchors),
+                      view, compute, extra)
