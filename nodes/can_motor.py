@@ -123,12 +123,12 @@ def run(node, params: Params) -> None:
             if driver is not None:
                 driver.idle()
                 confirmed = driver.wait_idle(0.3)
+                driver.close()  # no more frames: the counters below match the CAN log
                 st = driver.status()
                 c = st["can"]
                 node.logger.info("motors idle (%s); CAN traffic: tx %d rx %d malformed %d",
                                  "confirmed by heartbeats" if confirmed else "NOT confirmed",
                                  c["tx"], c["rx"], c["malformed"])
-                driver.close()
                 try:
                     node.send_output("state", Record(st, schema="can_motor_state"))
                 except Exception as exc:  # the run may be closing down
