@@ -56,7 +56,8 @@ def register(subparsers: Any) -> None:
                         '{"pose": null} (the twin\'s experimenter channel); absent on a real rig')
     p.add_argument("--window", default="0.175,0,0.70", metavar="CX,CY,SIDE",
                    help="table window the image height covers (m): where automatic board poses go")
-    p.add_argument("--settle", type=float, default=0.2, help="seconds to wait after placing the board (default 0.2)")
+    p.add_argument("--settle", type=float, default=0.15,
+                   help="seconds to wait after placing the board, for the camera's latency (default 0.15)")
     p.add_argument("--stall-timeout", type=float, default=2.0, help="camera stall timeout (s)")
     p.add_argument("--free-k3", action="store_true", help="also estimate k3 (default: fixed at 0)")
     p.set_defaults(func=_calibrate)
@@ -129,11 +130,25 @@ def _post_pose(url: str, pose: list[float] | None, timeout: float = 10.0) -> Non
         raise RuntimeError(f"--place-board-url {url}: request failed: {reason}") from None
 
 
-def _grab_stable(grabber, board, after: float, detections: int = 6, tol_px: float = 0.5, not_like=None):
-    """Accurate corners once two successive frames captured after ``after`` agree (board at rest).
+def _at_rest(a, b, block: int = 16, tol: float = 4.0) -> bool:
+    """Two frames show the same scene: no 16x16 block's mean grey level moved by ``tol`` or more
+    (sensor noise and JPEG move block means by ~0.2 levels; a moving board by tens)."""
+    import cv2
+    import numpy as np
 
-    The quick detector checks stability; the accurate one (``CALIB_CB_ACCURACY``) runs on the
-    last frame. ``not_like``: corners of the previous view; a board still there is not the new one.
+    ga = cv2.cvtColor(a, cv2.COLOR_RGB2GRAY).astype(np.float32)
+    gb = cv2.cvtColor(b, cv2.COLOR_RGB2GRAY).astype(np.float32)
+    h, w = (ga.shape[0] // block) * block, (ga.shape[1] // block) * block
+    d = (ga[:h, :w] - gb[:h, :w]).reshape(h // block, block, w // block, block).mean(axis=(1, 3))
+    return float(np.abs(d).max()) < tol
+
+
+def _grab_stable(grabber, board, after: float, tries: int = 6, not_like=None):
+    """Accurate corners from a frame captured after ``after`` that matches its predecessor (the
+    board is at rest), or None if the board is not seen.
+
+    ``not_like``: corners of the previous view; a board still there is the old pose (the camera
+    lags), so wait for the new one.
     """
     import numpy as np
 
@@ -141,22 +156,23 @@ def _grab_stable(grabber, board, after: float, detections: int = 6, tol_px: floa
 
     time.sleep(max(0.0, after - time.time()))
     seq, prev, misses = 0, None, 0
-    while detections > 0 and misses < 3:
+    while tries > 0 and misses < 3:
         frame = grabber.read(newer_than=seq)
         seq = frame.seq
         if frame.capture_time < after:
             continue
-        c = detect_corners(frame.rgb, board, flags=0)
+        if prev is None or not _at_rest(prev, frame.rgb):
+            prev = frame.rgb
+            continue
+        prev = frame.rgb
+        tries -= 1
+        c = detect_corners(frame.rgb, board)
         if c is None:
-            prev, misses = None, misses + 1
+            misses += 1
             continue
-        detections -= 1
         if not_like is not None and float(np.abs(c - not_like).max()) < 2.0:
-            prev = None  # still the previous pose (the camera lags): wait for the new one
             continue
-        if prev is not None and float(np.abs(c - prev).max()) < tol_px:
-            return detect_corners(frame.rgb, board)
-        prev = c
+        return c
     return None
 
 
