@@ -4,8 +4,9 @@
 it arms the axes (Clear_Errors, TORQUE_CONTROL + PASSTHROUGH, CLOSED_LOOP_CONTROL, confirmed by
 heartbeats), sends clamped torques, turns encoder estimates into tendon lengths, and watches the
 axes: a missing heartbeat for ``heartbeat_timeout`` or any error bit (or an axis that leaves
-closed loop) while armed is a *fault*. On a fault it at once sends zero torque and IDLE to every
-axis, and every later ``send_torques`` raises :class:`DriverFault`.
+closed loop) while armed is a *fault* (an axis not heard from yet gets ``arm_timeout`` to
+appear). On a fault it at once sends zero torque and IDLE to every axis, and every later
+``send_torques`` raises :class:`DriverFault`.
 
 Frames are received by a python-can ``Notifier`` (one per bus) and, with ``log_path``, every
 frame sent and received is written by python-can's own ``can.Logger`` (``.log`` = candump
@@ -405,17 +406,23 @@ class TorqueDriver:
             self._set_fault(f"CAN bus error: {exc}")
 
     def _watch(self) -> None:
+        # an axis that has not been heard from yet gets the arming time to appear (controllers
+        # and host may come up together); once heard, heartbeat_timeout applies
         limit = self.config.heartbeat_timeout
+        first = max(limit, self.config.arm_timeout)
         while not self._stop.wait(0.01):
             now = time.monotonic()
             with self._lock:
                 late = [(a, now - (a.last_heartbeat if a.last_heartbeat is not None else self._started))
                         for a in self.axes]
             for a, age in late:
-                if age > limit:
-                    seen = "since the last one" if a.last_heartbeat is not None else "since the driver started"
-                    self._set_fault(f"heartbeat lost: no heartbeat from {a.label()} for {age:.2f} s {seen} "
-                                    f"(limit {limit:g} s)")
+                if a.last_heartbeat is not None and age > limit:
+                    self._set_fault(f"heartbeat lost: no heartbeat from {a.label()} for {age:.2f} s since the "
+                                    f"last one (limit {limit:g} s)")
+                    return
+                if a.last_heartbeat is None and age > first:
+                    self._set_fault(f"heartbeat lost: no heartbeat from {a.label()} in the {age:.2f} s since the "
+                                    f"driver started")
                     return
 
     def _set_fault(self, reason: str) -> None:

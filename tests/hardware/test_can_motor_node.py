@@ -252,7 +252,7 @@ def test_a_sequence_is_played_at_10_hz_clamped_and_the_motors_end_idle(twin, tmp
     i = next(k for k, e in enumerate(executed) if e != [0.0, 0.0])
     assert all(e == [0.0, 0.0] for e in executed[:i])  # before the sequence arrived (hold of nothing)
     assert executed[i:i + 4] == [pytest.approx(r) for r in sent[:4]]
-    assert all(e == pytest.approx(sent[4]) for e in executed[i + 4:]) and len(executed) - i >= 6
+    assert all(e == pytest.approx(sent[4]) for e in executed[i + 4:]) and len(executed) - i >= 6, executed
     tendons = [r for r in recs if r["port"] == "tendons"]
     assert len(tendons) >= len(executed) - 1 and tendons[0]["names"] == ["left", "right"]
     assert tendons[0]["data"] == pytest.approx(list(HOME), abs=2e-4)  # armed at the reset pose
@@ -361,3 +361,77 @@ def test_sigterm_or_a_failed_commands_source_also_leave_the_motors_idle(twin, tm
     assert "motors idle (confirmed by heartbeats)" in text
     if how == "source-crash":
         assert "commands source seq failed" in text
+
+
+TWIN_NODE = '''
+"""Test twin node: an ODriveDevice on this run's Zenoh hub (node.zenoh_endpoints[0])."""
+import json
+import sys
+from dataclasses import dataclass
+from swim_flow import NodeSpec, param
+
+
+@dataclass
+class Params:
+    tests_dir: str = param("", "where test_odrive_device.py (the Spool model) lives")
+    out: str = param("", "JSON file for the final axis states")
+
+
+SPEC = NodeSpec(description="test twin motors", params=Params)
+
+
+def run(node, params):
+    sys.path.insert(0, params.tests_dir)
+    import can
+    from test_odrive_device import Spool
+    from swim_twin.odrive_device import ODriveDevice
+
+    bus = can.Bus(interface="swim_zenoh", channel="twin", endpoint=node.zenoh_endpoints[0])
+    plant = Spool(2)
+    dev = ODriveDevice(bus, [0, 1], plant, watchdog_timeout=0.3).start()
+    try:
+        for _ in node:
+            pass
+    finally:
+        dev.close()
+        st = [dev.status(n) for n in (0, 1)]
+        applied = sorted({round(t, 6) for _, _, t in plant.history})
+        json.dump({"states": [s.state.name for s in st], "errors": [s.error for s in st],
+                   "torques": [s.torque for s in st], "applied": applied}, open(params.out, "w"))
+        bus.shutdown()
+'''
+
+
+def test_an_empty_endpoint_puts_the_bus_on_the_runs_hub(tmp_path):
+    """Motors and a twin node both connect to the launcher's hub and mesh through it."""
+    (tmp_path / "twin_node.py").write_text(TWIN_NODE)
+    (tmp_path / "seq_source.py").write_text(SOURCE)
+    out = tmp_path / "twin.json"
+    flow = tmp_path / "flow.yaml"
+    flow.write_text(textwrap.dedent(f"""
+        name: can-motor-hub
+        nodes:
+          - id: twin
+            node: {tmp_path}/twin_node.py
+            params: {{tests_dir: "{Path(__file__).parent}", out: "{out}"}}
+          - id: seq
+            node: {tmp_path}/seq_source.py
+            params: {{rows: [[0.05, 0.07], [0.09, 0.11]]}}
+          - id: motors
+            node: can_motor
+            params: {{finish_when_done: true, settle_s: 0.2, can_log: ""}}
+            inputs:
+              tick: timer/hz/10
+              commands: seq/commands
+            finishes_run: true
+    """))
+    r = subprocess.run([str(SWIM_FLOW), "run", str(flow), "--no-record"], cwd=ROOT, capture_output=True,
+                       text=True, timeout=60)
+    text = r.stdout + r.stderr
+    print(text)
+    assert r.returncode == 0, text
+    hub = re.search(r"connected to (tcp/127\.0\.0\.1:\d+)\)", text)
+    assert hub, text
+    res = json.loads(out.read_text())
+    assert res["states"] == ["IDLE", "IDLE"] and res["errors"] == [0, 0] and res["torques"] == [0.0, 0.0]
+    assert {round(f32(v), 6) for v in (0.05, 0.07, 0.09, 0.11)} <= set(res["applied"])

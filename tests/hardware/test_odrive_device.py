@@ -404,9 +404,9 @@ def test_an_axis_error_while_armed_is_a_fault_and_idles_every_axis(rig):
 def test_arming_names_the_axis_that_does_not_come_up():
     rig = Rig(node_ids=(0,))  # only the left controller is on the bus
     try:
-        drv = driver_for(rig)
+        drv = driver_for(rig, arm_timeout=0.6)
         with pytest.raises(ArmError, match=r"right motor \(node 1\)") as info:
-            drv.arm(timeout=2.0)
+            drv.arm()
         assert "no heartbeat" in str(info.value)
         assert wait_until(lambda: rig.device.status(0).state is AxisState.IDLE, 1.0)  # left idled again
         drv.close()
