@@ -14,6 +14,7 @@ from typing import Any
 import yaml
 
 from . import registry
+from .transport import DEFAULT_LEASE_MS
 from .spec import NodeSpec, build_params, param_type
 
 ID_RE = r"^[A-Za-z0-9_][A-Za-z0-9_-]*$"
@@ -44,6 +45,9 @@ DATAFLOW_SCHEMA: dict[str, Any] = {
                 "node_listen": {**_STR_LIST, "description": "Endpoints each node listens on (port 0 = pick a free one)."},
                 "multicast_scouting": {"type": "boolean"},
                 "congestion_control": {"enum": ["block", "drop"]},
+                "lease_s": {"type": "number", "exclusiveMinimum": 0,
+                            "description": "A link silent for this long is closed: a frozen host or a dropped "
+                                           "link is noticed within it (default 2; Zenoh's own default is 10)."},
             },
         },
         "recording": {
@@ -171,6 +175,7 @@ class ZenohSettings:
     node_listen: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:0"])
     multicast_scouting: bool = False
     congestion_control: str = "block"
+    lease_s: float = DEFAULT_LEASE_MS / 1000
 
 
 @dataclass

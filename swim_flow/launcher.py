@@ -4,6 +4,13 @@ Stop sequence: STOP on the control key -> grace period -> SIGTERM (process group
 Children set PR_SET_PDEATHSIG themselves and run in their own process group, so nothing is
 orphaned even when the launcher is SIGKILLed.
 
+Several hosts: every launcher of a run declares ``@launcher/<tag>`` (plus one token per node it
+runs) and watches the others (:mod:`swim_flow.peers`). A run starts once every node of the
+dataflow is ready on some host and every recorder sees every node; a remote host that vanishes
+(SIGKILL, crash, dropped link) or a remote node that vanishes without its launcher reporting a
+restart or an end stops this host's run with exit code 1, after its consumers here got
+``UPSTREAM_FAILED``.
+
 Signals: from the moment ``run`` starts until the process exits, SIGINT/SIGTERM never meet
 Python's default handlers (a Ctrl-C there used to kill the launcher with -SIGINT while it was
 exiting). During start-up a stop is noticed within ~50 ms (not after the ready timeout); a second
@@ -32,6 +39,7 @@ import msgpack
 
 from . import transport as T
 from .dataflow import Dataflow
+from .peers import Incident, Peers
 
 log = logging.getLogger("swim_flow.launcher")
 
@@ -91,6 +99,8 @@ class Launcher:
             p = opts.record or rec.path or str(Path(rec.dir) / f"{df.name}-{stamp}.rrd")
             self.recording_path = Path(p)
         self._ready = T.LivelinessSet()
+        self.tag = T.host_tag()
+        self.peers = Peers(self.tag, set(self.procs), [n.id for n in df.nodes])
         self._stats_lock = threading.Lock()
         self._signals: list[int] = []  # signals received (handler appends; main loop acts)
         self._hurry = threading.Event()  # second Ctrl-C: skip the nodes' grace period
@@ -113,24 +123,70 @@ class Launcher:
     def _zenoh_child_cfg(self) -> dict:
         z = self.df.zenoh
         return {"mode": z.mode, "listen": list(z.node_listen), "multicast": z.multicast_scouting,
-                "connect": [self.hub] + list(z.connect)}
+                "connect": [self.hub] + list(z.connect), "lease_ms": self._lease_ms()}
+
+    def _lease_ms(self) -> int:
+        return int(round(self.df.zenoh.lease_s * 1000))
 
     def _open(self) -> None:
         z = self.df.zenoh
         self.hub = f"tcp/127.0.0.1:{T.free_port()}"
         self.session = T.open_session({"mode": "peer", "listen": [self.hub] + list(z.listen),
-                                       "connect": list(z.connect), "multicast": z.multicast_scouting})
-        lv = self.session.liveliness()
+                                       "connect": list(z.connect), "multicast": z.multicast_scouting,
+                                       "lease_ms": self._lease_ms()})
+        run, lv = self.run_id, self.session.liveliness()
         self._subs = [
-            lv.declare_subscriber(T.ready_key(self.run_id), self._ready.on_sample, history=True),
-            self.session.declare_subscriber(T.stats_key(self.run_id), self._on_stats),
+            lv.declare_subscriber(T.ready_key(run), self._ready.on_sample, history=True),
+            lv.declare_subscriber(T.alive_key(run), self._on_alive, history=True),
+            lv.declare_subscriber(T.launcher_key(run), self._on_launcher, history=True),
+            lv.declare_subscriber(T.recording_key(run), self._on_recording, history=True),
+            lv.declare_subscriber(T.started_key(run), lambda _s: self.peers.started_token(), history=True),
+            self.session.declare_subscriber(T.stats_key(run), self._on_stats),
+            self.session.declare_subscriber(T.ctl_key(run), self._on_ctl),
         ]
+        # who runs what, declared before anything is spawned (the other hosts read it)
+        owned = list(self.procs) + ([T.RECORDER_ID] if self.recording_path else [])
+        self._tokens = [lv.declare_token(T.launcher_key(run, self.tag))]
+        self._tokens += [lv.declare_token(T.launcher_key(run, self.tag, n)) for n in owned]
         import zenoh
 
         # STOP and restart/failure events must not be dropped behind a saturated data link
         # (publishers default to CongestionControl.DROP) and must overtake queued frames
         self.ctl = self.session.declare_publisher(T.ctl_key(self.run_id), congestion_control=zenoh.CongestionControl.BLOCK,
                                                   priority=zenoh.Priority.INTERACTIVE_HIGH, express=True)
+
+    # zenoh callbacks: bookkeeping only
+    def _on_alive(self, sample: Any) -> None:
+        import zenoh
+
+        name = str(sample.key_expr).rsplit("/", 1)[-1]
+        self.peers.node_token(name, sample.kind == zenoh.SampleKind.PUT, time.monotonic())
+
+    def _on_launcher(self, sample: Any) -> None:
+        import zenoh
+
+        tail = T.key_tail(sample.key_expr, T.launcher_key(self.run_id, ""))
+        if tail and tail[0]:
+            self.peers.launcher_token(tail[0], tail[1] if len(tail) > 1 else None,
+                                      sample.kind == zenoh.SampleKind.PUT)
+
+    def _on_recording(self, sample: Any) -> None:
+        import zenoh
+
+        tag = str(sample.key_expr).rsplit("/", 1)[-1]
+        self.peers.recording_token(tag, sample.kind == zenoh.SampleKind.PUT)
+
+    def _on_ctl(self, sample: Any) -> None:
+        try:
+            msg = msgpack.unpackb(sample.payload.to_bytes())
+        except Exception:
+            return
+        if isinstance(msg, dict):
+            self.peers.control(msg)
+
+    def _publish(self, msg: dict) -> None:
+        """A control message to every process of the run, on every host, signed with our tag."""
+        self.ctl.put(msgpack.packb({**msg, "from": self.tag}))
 
     def _on_stats(self, sample: Any) -> None:
         name = str(sample.key_expr).rsplit("/", 1)[-1]
@@ -212,12 +268,25 @@ class Launcher:
                 decl = n.spec.outputs.get(o) if n.spec else None
                 topics.append({"node": n.id, "output": o, "types": [t.TYPE for t in decl.types] if decl else []})
         cfg = {"run_id": self.run_id, "path": str(self.recording_path), "topics": topics,
-               "zenoh": self._zenoh_child_cfg(), "launcher_pid": os.getpid(), "dataflow": self.df.name}
+               "zenoh": self._zenoh_child_cfg(), "launcher_pid": os.getpid(), "dataflow": self.df.name,
+               "nodes": [n.id for n in self.df.nodes], "tag": self.tag}
         self.recorder = self._popen(T.RECORDER_ID, "swim_flow.recorder", "SWIM_FLOW_RECORDER", cfg, {})
         self._rec_tail: list[str] = []
         self._rec_reader = threading.Thread(target=self._forward, args=("recorder", self.recorder.stdout, self._rec_tail),
                                             daemon=True)
         self._rec_reader.start()
+
+    def _wait_start(self, timeout: float, procs_to_watch: list[subprocess.Popen]) -> list[str]:
+        """Wait until the whole run (every host) may start; give up early on a stop signal, a dead
+        local process or a lost host. Returns what is still missing."""
+        def give_up() -> bool:
+            return (bool(self._signals) or any(pp.poll() is not None for pp in procs_to_watch)
+                    or self.peers.incident(time.monotonic()) is not None)
+
+        self._ready.wait(lambda: not self.peers.start_missing(self._ready.names), timeout, poll=0.05,
+                         give_up=give_up)
+        with self._ready.cond:
+            return self.peers.start_missing(set(self._ready.names))
 
     def _wait_ready(self, names: set[str], timeout: float, procs_to_watch: list[subprocess.Popen]) -> set[str]:
         """Wait until ``names`` are ready; give up early on a stop signal or a dead process."""
@@ -261,15 +330,18 @@ class Launcher:
                     break
                 self._start_node(nid)
             t0 = time.monotonic()
-            missing = self._wait_ready(set(self.procs), self.df.stop.ready_timeout_s,
-                                       [p.popen for p in self.procs.values() if p.popen])
+            missing = self._wait_start(self.df.stop.ready_timeout_s, [p.popen for p in self.procs.values() if p.popen])
             if self._signals:
                 self.stop_reason = self._signal_reason(during_startup=True)
+                return self.exit_code
+            incident = self.peers.incident(time.monotonic())
+            if incident is not None:
+                self._on_incident(incident)
                 return self.exit_code
             if missing:
                 dead = [p.id for p in self.procs.values() if p.popen and p.popen.poll() is not None]
                 if not dead:
-                    self.say(f"swim-flow: nodes not ready after {self.df.stop.ready_timeout_s:.0f} s: {', '.join(sorted(missing))}")
+                    self._say_not_ready(missing)
                     self.exit_code = 1
                     return self.exit_code
             self._started_token = self.session.liveliness().declare_token(T.started_key(self.run_id))
@@ -278,8 +350,11 @@ class Launcher:
                 if p.state == "starting":
                     p.state = "running"
             if not self.opts.quiet:
-                self.say(f"swim-flow: run {self.run_id} started ({len(self.procs)} nodes, ready in "
-                         f"{time.monotonic() - t0:.2f} s)" + (f", recording to {self.recording_path}" if self.recording_path else ""))
+                remote = len(self.df.nodes) - len(self.procs)
+                self.say(f"swim-flow: run {self.run_id} started ({len(self.procs)} nodes"
+                         + (f" here as {self.tag}, {remote} on other hosts" if remote else "")
+                         + f", ready in {time.monotonic() - t0:.2f} s)"
+                         + (f", recording to {self.recording_path}" if self.recording_path else ""))
             self._loop()
         finally:
             try:
@@ -289,6 +364,22 @@ class Launcher:
                 for s, h in old.items():
                     signal.signal(s, h if self.opts.restore_signals else signal.SIG_IGN)
         return self.exit_code
+
+    def _say_not_ready(self, missing: list[str]) -> None:
+        here = [m for m in missing if m in self.procs]
+        there = [m for m in missing if m not in self.procs]
+        line = f"swim-flow: not ready after {self.df.stop.ready_timeout_s:.0f} s, waiting for: {', '.join(missing)}"
+        if there and not here:
+            line += " (other hosts: is each launcher running with the same --run-id and a reachable endpoint?)"
+        self.say(line)
+
+    def _on_incident(self, inc: Incident) -> None:
+        """A remote host or node is gone, or failed: tell the consumers here, stop with code 1."""
+        for n in inc.lost:
+            self._publish({"cmd": "event", "kind": "lost", "node": n, "text": inc.reason})
+        self.stop_reason = inc.reason
+        self.exit_code = 1
+        self.say(f"swim-flow: ERROR: {inc.text}")
 
     def _loop(self) -> None:
         start = time.monotonic()
@@ -303,6 +394,10 @@ class Launcher:
                 return
             if self.opts.stop_after is not None and now - start >= self.opts.stop_after:
                 self.stop_reason = f"--stop-after {self.opts.stop_after:g} s"
+                return
+            incident = self.peers.incident(now)
+            if incident is not None:
+                self._on_incident(incident)
                 return
             for p in self.procs.values():
                 if p.restart_at is not None and now >= p.restart_at:
@@ -322,6 +417,7 @@ class Launcher:
                 self._fold_stats(p)
                 if rc == 0:
                     p.state = "done"
+                    self._publish({"cmd": "event", "kind": "done", "node": p.id})
                     if not self.opts.quiet:
                         self.say(f"swim-flow: node {p.id!r} finished")
                     continue
@@ -333,11 +429,11 @@ class Launcher:
                     p.state = "restarting"
                     delay = pol.backoff_s * (2 ** (p.restarts - 1))
                     self.say(f"swim-flow: {text}; restarting in {delay:.2f} s (restart {p.restarts}/{pol.max_restarts})")
-                    self.ctl.put(msgpack.packb({"cmd": "event", "kind": "restarted", "node": p.id, "text": text}))
+                    self._publish({"cmd": "event", "kind": "restarted", "node": p.id, "text": text})
                     p.restart_at = now + delay
                     continue
                 p.state = "failed"
-                self.ctl.put(msgpack.packb({"cmd": "event", "kind": "failed", "node": p.id, "text": text}))
+                self._publish({"cmd": "event", "kind": "failed", "node": p.id, "text": text})
                 self.stop_reason = f"node {p.id!r} failed (exit code {rc})"
                 self.exit_code = 1
                 self.say(f"swim-flow: ERROR: {text}" + (f" after {p.restarts} restarts" if p.restarts else ""))
@@ -370,11 +466,12 @@ class Launcher:
     # ------------------------------------------------------------------ stop
     def _shutdown(self) -> None:
         live = [p for p in self.procs.values() if p.popen and p.popen.poll() is None]
-        if live:
-            try:
-                self.ctl.put(msgpack.packb({"cmd": "stop"}))
-            except Exception:
-                pass
+        try:  # first say that this launcher's departure is orderly (other hosts must not see a loss)
+            self._publish({"cmd": "leaving"})
+            if live:
+                self._publish({"cmd": "stop", "failed": self.exit_code != 0, "reason": self.stop_reason})
+        except Exception:
+            pass
             # before the start no node code has run (nodes wait for @started), so no long grace
             grace = self.df.stop.grace_s if self._started_run else min(self.df.stop.grace_s, 0.5)
             self._escalate([p.popen for p in live], grace, hurry=True)
@@ -420,7 +517,7 @@ class Launcher:
 
     def summary(self) -> dict:
         return {
-            "run_id": self.run_id, "dataflow": self.df.name, "exit_code": self.exit_code,
+            "run_id": self.run_id, "dataflow": self.df.name, "host": self.tag, "exit_code": self.exit_code,
             "stop_reason": self.stop_reason,
             "nodes": {p.id: {"state": p.state, "exit_code": p.exit_code, "restarts": p.restarts,
                              "in": p.totals_in, "out": p.totals_out, "rejected": p.rejected,

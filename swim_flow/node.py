@@ -43,6 +43,11 @@ class EventType(str, enum.Enum):
     STOP = "STOP"
 
 
+#: Launcher events about a node -> the event its consumers get ("lost": its host vanished).
+UPSTREAM_EVENTS = {"restarted": EventType.UPSTREAM_RESTARTED, "failed": EventType.UPSTREAM_FAILED,
+                   "lost": EventType.UPSTREAM_FAILED}
+
+
 @dataclass
 class Event:
     """One event. For INPUT: ``id`` is the port, ``value`` the message body (None for timer ticks)."""
@@ -138,7 +143,9 @@ class Node:
                 self._stop_seen.set()
                 self._alive.cond.notify_all()
         elif cmd == "event" and msg.get("node") in {i.get("node") for i in self._inputs.values()}:
-            kind = EventType.UPSTREAM_RESTARTED if msg.get("kind") == "restarted" else EventType.UPSTREAM_FAILED
+            kind = UPSTREAM_EVENTS.get(msg.get("kind"))
+            if kind is None:  # e.g. "done": the end of stream says it already
+                return
             for port, inp in self._inputs.items():
                 if inp.get("node") == msg["node"]:
                     self._push_ctl(Event(kind, id=port, value=msg.get("text"), upstream=msg["node"]))

@@ -193,6 +193,17 @@ def _jsonable(o: Any) -> Any:
     return str(o)
 
 
+def _say_when_all_seen(lv: Any, alive: T.LivelinessSet, cfg: dict, stop: threading.Event, tokens: list) -> None:
+    """Declare ``@recording/<tag>`` once every node of the run, on any host, is seen: then each of
+    them knows our subscription, and the launchers may start the run without losing a message."""
+    need = set(cfg.get("nodes", []))
+    if alive.wait(lambda: need <= alive.names, float("inf"), give_up=stop.is_set):
+        try:
+            tokens.append(lv.declare_token(T.recording_key(cfg["run_id"], cfg.get("tag", "local"))))
+        except Exception:  # the session closed meanwhile: the run is over
+            pass
+
+
 def main() -> None:
     cfg = json.loads(os.environ["SWIM_FLOW_RECORDER"])
     T.die_with_parent(cfg.get("launcher_pid"))
@@ -208,13 +219,17 @@ def main() -> None:
     stats_pub = session.declare_publisher(T.stats_key(run, T.RECORDER_ID))
     lv = session.liveliness()
     tokens = [lv.declare_token(T.alive_key(run, T.RECORDER_ID)), lv.declare_token(T.ready_key(run, T.RECORDER_ID))]
+    alive = T.LivelinessSet()
+    subs = [lv.declare_subscriber(T.alive_key(run), alive.on_sample, history=True)]
+    threading.Thread(target=_say_when_all_seen, args=(lv, alive, cfg, r.stop, tokens), daemon=True).start()
     try:
         r.loop(stats_pub)
     finally:
         r.finish(stats_pub)
         for t in tokens:
             t.undeclare()
-        sub.undeclare()
+        for s in [sub, *subs]:
+            s.undeclare()
         session.close()
 
 

@@ -1,8 +1,16 @@
 """Zenoh configuration and key expressions shared by launcher, nodes and recorder.
 
 Keys: data ``swim/<run>/<node>/<output>``; control ``swim/<run>/@ctl``; per-node statistics
-``swim/<run>/@stats/<node>``; liveliness ``swim/<run>/@alive/<node>``, ``@ready/<node>`` and
-``@started`` (declared by the launcher once every node is ready).
+``swim/<run>/@stats/<node>``; liveliness ``swim/<run>/@alive/<node>``, ``@ready/<node>``,
+``@started`` (declared by a launcher once every node of the run is ready), ``@launcher/<tag>``
+(one per launcher, i.e. per host of a multi-host run) with ``@launcher/<tag>/<node>`` for each node
+it runs (``~recorder`` when it records), and ``@recording/<tag>`` (that launcher's recorder has
+seen every node of the run, so nothing they publish is missed).
+
+Liveliness tokens vanish when their session closes, when its process dies (the kernel closes the
+TCP connection: seen within milliseconds) or when its link stops carrying anything for one lease
+(``lease_ms``: a frozen host or a dropped link; Zenoh sends ``keep_alive`` = 4 keep-alives per
+lease, so one lost keep-alive is not enough).
 """
 
 from __future__ import annotations
@@ -10,6 +18,7 @@ from __future__ import annotations
 import ctypes
 import json
 import os
+import re
 import signal
 import socket
 import sys
@@ -44,7 +53,30 @@ def started_key(run: str) -> str:
     return f"{PREFIX}/{run}/@started"
 
 
+def launcher_key(run: str, tag: str = "**", node: str | None = None) -> str:
+    """``@launcher/<tag>`` (the launcher itself) or ``@launcher/<tag>/<node>`` (a node it runs)."""
+    return f"{PREFIX}/{run}/@launcher/{tag}" + (f"/{node}" if node else "")
+
+
+def recording_key(run: str, tag: str = "*") -> str:
+    return f"{PREFIX}/{run}/@recording/{tag}"
+
+
+def key_tail(key: Any, prefix: str) -> list[str]:
+    """The segments of ``key`` after ``prefix`` (``swim/r/@launcher/h/n`` -> ``["h", "n"]``)."""
+    s = str(key)
+    return s[len(prefix):].strip("/").split("/") if s.startswith(prefix) else []
+
+
 RECORDER_ID = "~recorder"
+#: Zenoh's own default link lease is 10 s; a run notices a frozen host or a dropped link within
+#: this (see docs/runtime.md "Several hosts"). ``zenoh: {lease_s: ...}`` in a dataflow changes it.
+DEFAULT_LEASE_MS = 2000
+
+
+def host_tag() -> str:
+    """This launcher's name in a run: ``<hostname>-<pid>``, restricted to key-safe characters."""
+    return re.sub(r"[^A-Za-z0-9_.-]", "-", f"{socket.gethostname()}-{os.getpid()}")
 
 
 def free_port(host: str = "127.0.0.1") -> int:
@@ -55,13 +87,19 @@ def free_port(host: str = "127.0.0.1") -> int:
 
 
 def make_config(mode: str = "peer", listen: list[str] | None = None, connect: list[str] | None = None,
-                multicast: bool = False) -> Any:
-    """A Zenoh config: peer mode, multicast scouting off, explicit endpoints only."""
+                multicast: bool = False, lease_ms: int | None = None) -> Any:
+    """A Zenoh config: peer mode, multicast scouting off, explicit endpoints only.
+
+    ``lease_ms``: a link that carries nothing (not even a keep-alive) for this long is closed and
+    the liveliness tokens that came over it vanish (default :data:`DEFAULT_LEASE_MS`).
+    """
     import zenoh
 
     c = zenoh.Config()
     c.insert_json5("mode", json.dumps(mode))
     c.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast)))
+    c.insert_json5("transport/link/tx/lease", json.dumps(int(lease_ms or DEFAULT_LEASE_MS)))
+    c.insert_json5("transport/link/tx/keep_alive", "4")
     if listen and mode != "client":
         c.insert_json5("listen/endpoints", json.dumps(list(listen)))
     if connect:
@@ -74,7 +112,7 @@ def open_session(cfg: dict) -> Any:
     import zenoh
 
     return zenoh.open(make_config(cfg.get("mode", "peer"), cfg.get("listen"), cfg.get("connect"),
-                                  cfg.get("multicast", False)))
+                                  cfg.get("multicast", False), cfg.get("lease_ms")))
 
 
 class LivelinessSet:
