@@ -7,7 +7,7 @@ The result is saved as YAML and gives ``pixel_to_table(uv, z)``: undistort, then
 pixel's ray with the plane at height z. An overhead camera sees an object's *top*, so a centroid
 must be unprojected at the object's known height, not at the table plane.
 
-Board frame (shared with the twin's board, ``swim_twin.board``, by convention only): origin at the
+Board frame (the twin's printed board follows the same convention; nothing is shared): origin at the
 centre of the printed face, x along a row of inner corners, y along a column, z out of the face;
 corners row by row. Square (0, 0), beyond the first corner, is black. A pose is (x, y, z, roll,
 pitch, yaw) of that frame in the table frame, metres and degrees, R = Rz(yaw) Ry(pitch) Rx(roll).
