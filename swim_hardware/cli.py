@@ -203,6 +203,7 @@ def _auto_views(args, grabber, board, n: int, aspect: float) -> list:
 
 
 def _manual_views(args, grabber, board, n: int, move_px: float = 30.0, still_px: float = 1.0) -> list:
+    """Views of a hand-held board: taken when it is seen, held still (3 frames) and has moved."""
     import numpy as np
 
     from swim_hardware.calibration import detect_corners
@@ -210,23 +211,28 @@ def _manual_views(args, grabber, board, n: int, move_px: float = 30.0, still_px:
     print(f"Move the printed {board.cols}x{board.rows} board ({board.square * 1000:.0f} mm squares) through the "
           f"view: tilt it up to ~30 deg, visit the image corners and edges. A view is taken when the board "
           f"is held still and has moved since the last view.", flush=True)
-    views, prev, still, seq = [], None, 0, 0
+    views, prev, still, seq, shown = [], None, 0, 0, ""
     while len(views) < n:
         f = grabber.read(newer_than=seq)
         seq = f.seq
-        c = detect_corners(f.rgb, board)
+        c = detect_corners(f.rgb, board, flags=0)  # quick tracking; the view itself is detected accurately
         if c is None:
-            prev, still = None, 0
-            print(f"\r  views {len(views)}/{n}: board not seen      ", end="", flush=True)
-            continue
-        still = still + 1 if prev is not None and float(np.abs(c - prev).max()) < still_px else 0
-        prev = c
-        moved = min((float(np.linalg.norm(c - v, axis=1).mean()) for v in views), default=1e9)
-        state = "hold still" if still < 2 else ("move it somewhere new" if moved < move_px else "taken")
-        print(f"\r  views {len(views)}/{n}: board seen, {state}      ", end="", flush=True)
-        if still >= 2 and moved >= move_px:
-            views.append(c)
-            print(f"\nview {len(views)}/{n} taken", flush=True)
+            prev, still, state = None, 0, "board not seen"
+        else:
+            still = still + 1 if prev is not None and float(np.abs(c - prev).max()) < still_px else 0
+            prev = c
+            moved = min((float(np.linalg.norm(c - v, axis=1).mean()) for v in views), default=1e9)
+            state = "hold still" if still < 2 else ("move it somewhere new" if moved < move_px else "taking it")
+            if still >= 2 and moved >= move_px:
+                accurate = detect_corners(f.rgb, board)
+                if accurate is not None:
+                    views.append(accurate)
+                    print(f"\nview {len(views)}/{n} taken", flush=True)
+                    shown = ""
+                    continue
+        if state != shown:  # one line per change, not per frame
+            print(f"\r  views {len(views)}/{n}: {state}        ", end="", flush=True)
+            shown = state
     return views
 
 
@@ -234,8 +240,10 @@ def _flat_view(args, grabber, board, pose, what: str, previous=None):
     if args.place_board_url:
         _post_pose(args.place_board_url, list(pose))
     else:
-        input(f"Lay the board flat for the {what}, its centre at x={pose.x:.3f} m, y={pose.y:.3f} m, "
-              f"yaw={pose.yaw:.1f} deg, then press Enter: ")
+        print(f"Lay the board flat for the {what}, its centre at x={pose.x:.3f} m, y={pose.y:.3f} m, "
+              f"yaw={pose.yaw:.1f} deg, then press Enter.", flush=True)
+        if not sys.stdin.readline():
+            raise RuntimeError(f"{what}: no Enter (standard input closed)")
     corners = _grab_stable(grabber, board, time.time() + args.settle, not_like=previous)
     if corners is None:
         raise RuntimeError(f"{what} ({_fmt_pose(pose)}): the flat board was not detected there "

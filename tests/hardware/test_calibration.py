@@ -215,6 +215,58 @@ def test_pixel_to_table_maps_object_tops_at_their_height(calibrated):
     assert np.abs(back - px).max() < 1e-6
 
 
+def test_calibrate_by_hand_takes_a_view_when_the_board_rests_somewhere_new(tmp_path):
+    """Without --place-board-url: the board moves on its own (every 0.6 s, like a person), the
+    command takes views when it rests somewhere new, then asks for each flat placement."""
+    from swim_hardware.cli import view_poses
+    from swim_twin.board import BoardPlacement
+    from swim_twin.camera import TwinCameraSpec
+
+    rig = TwinCameraRig(TwinCameraSpec())
+    poses = [BoardPlacement(*p) for p in view_poses(40, (0.36, 0.27), (0.175, 0.0, 0.70), 4 / 3)]
+    flats = {"table view 1": BoardPlacement(0.12, 0.22, 0.003, 0, 0, 0),
+             "table view 2": BoardPlacement(0.30, -0.22, 0.003, 0, 0, 0)}
+    stop = threading.Event()
+
+    def person() -> None:
+        for pose in poses:
+            if stop.is_set():
+                return
+            rig.place(pose)
+            stop.wait(0.6)
+
+    mover = threading.Thread(target=person, daemon=True)
+    mover.start()
+    out = tmp_path / "hand.yaml"
+    proc = subprocess.Popen([sys.executable, "-m", "swim_flow.cli", "calibrate", "--camera", rig.server.url,
+                             "--out", str(out), "--views", "10", "--table-pose", "0.12,0.22,0",
+                             "--table-pose", "0.30,-0.22,0"], cwd=ROOT, stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines = []
+    try:
+        for line in proc.stdout:  # universal newlines: the "\r" progress updates arrive as lines
+            lines.append(line.rstrip())
+            for what, pose in flats.items():
+                if f"Lay the board flat for the {what}," in line:
+                    stop.set()
+                    mover.join()
+                    rig.place(pose)
+                    proc.stdin.write("\n")
+                    proc.stdin.flush()
+        rc = proc.wait(timeout=60)
+    finally:
+        stop.set()
+        if proc.poll() is None:
+            proc.kill()
+        rig.close()
+    text = "\n".join(lines)
+    assert rc == 0, text + proc.stderr.read()
+    assert "view 10/10 taken" in text and "hold still" in text
+    cal = Calibration.load(out)
+    assert cal.views == 10 and cal.rms_px <= 0.5 and cal.plane_error_mm["source"] == "table views"
+    assert abs(cal.camera_matrix[0, 0] - 642.0) < 12
+
+
 # ----- the YAML file --------------------------------------------------------------------------
 def _good(tmp_path: Path) -> tuple[Path, dict]:
     k = np.array([[640.0, 0, 320], [0, 640, 240], [0, 0, 1]])
