@@ -185,13 +185,15 @@ def test_malformed_messages_are_dropped_and_counted(tmp_path, run_id):
 
 
 def test_two_launchers_share_one_run_over_an_endpoint(tmp_path, run_id):
-    """Multi-host set-up on loopback: host A runs source+ping, host B pong+sink, joined by an endpoint."""
+    """Multi-host set-up on loopback: host A runs source+ping, host B pong+sink, joined by an endpoint.
+    A records: its recording has every message of both hosts (the counts say so)."""
     from swim_flow.transport import free_port
 
-    ep = f"tcp/127.0.0.1:{free_port()}"
+    ep, rec = f"tcp/127.0.0.1:{free_port()}", tmp_path / "a.rrd"
     common = ["dataflows/examples/pingpong.yaml", "--run-id", run_id, "--quiet"]
     a = subprocess.Popen([sys.executable, "-m", "swim_flow.cli", "run", *common, "--nodes", "source,ping",
-                          "--listen", ep, "--no-record", "--stop-after", "60", "--summary", str(tmp_path / "a.json")],
+                          "--listen", ep, "--record", str(rec), "--stop-after", "60",
+                          "--summary", str(tmp_path / "a.json")],
                          cwd=ROOT,
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
@@ -208,7 +210,12 @@ def test_two_launchers_share_one_run_over_an_endpoint(tmp_path, run_id):
         if a.poll() is None:
             a.kill()
     assert a.returncode == 0, out
-    assert load_summary(tmp_path / "a.json")["stop_reason"] == "all nodes done"
+    sa = load_summary(tmp_path / "a.json")
+    assert sa["stop_reason"] == "all nodes done"
+    sent = {f"{n}/{o}": c for summ in (sa, s) for n, st in summ["nodes"].items() for o, c in st["out"].items()}
+    assert sent["pong/out"] >= 15 and sent["sink/count"] == 15
+    assert rrd.topic_counts(rec) == sent  # B's topics too, complete
+    assert sa["recording"]["counts"] == sent
     assert not processes_with(run_id)
 
 
