@@ -96,6 +96,13 @@ def run(node, params: Params) -> None:
         node.logger.info("%s after %d frames", exc, last_seq)
         node.send_output("status", Text(f"{exc} after {last_seq} frames"))
     except CameraError as exc:
+        # the run may be stopping and the camera (a twin in the same run) already gone: that is
+        # the end of the run, not a camera failure
+        deadline = time.monotonic() + 0.3
+        while time.monotonic() < deadline:
+            if stopping(node.next(timeout=max(0.0, deadline - time.monotonic()))):
+                node.logger.info("camera gone while the run stops (%s)", exc)
+                return
         node.logger.error("%s", exc)
         node.send_output("status", Text(str(exc), level="ERROR"))
         raise

@@ -105,11 +105,18 @@ class FrameGrabber:
                 cap.set(cv2.CAP_PROP_BUFFERSIZE, 1)
             why = f"USB camera index {target} could not be opened (no such device, or it is busy)"
         elif self.kind == "stream":
-            ms = int(open_timeout_s * 1000)
+            # an IP camera that is still booting refuses connections: keep trying until the timeout
+            deadline = time.monotonic() + open_timeout_s
             read_ms = int(max(1.0, 2 * self.stall_timeout_s) * 1000)
-            cap = cv2.VideoCapture(target, cv2.CAP_FFMPEG,
-                                   [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, ms, cv2.CAP_PROP_READ_TIMEOUT_MSEC, read_ms])
-            why = "" if cap.isOpened() else _diagnose_stream(target)
+            while True:
+                ms = int(max(0.1, deadline - time.monotonic()) * 1000)
+                cap = cv2.VideoCapture(target, cv2.CAP_FFMPEG,
+                                       [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, ms, cv2.CAP_PROP_READ_TIMEOUT_MSEC, read_ms])
+                if cap.isOpened() or time.monotonic() >= deadline:
+                    break
+                cap.release()
+                time.sleep(0.2)
+            why = "" if cap.isOpened() else _diagnose_stream(target) + f" (tried for {open_timeout_s:g} s)"
         else:
             if not os.path.isfile(target):
                 raise CameraOpenError(f"camera source {self.source!r}: no such video file "

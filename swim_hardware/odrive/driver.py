@@ -35,6 +35,9 @@ from .protocol import AxisState, ControlMode, InputMode
 
 log = logging.getLogger("swim_hardware.odrive.driver")
 
+#: while arming, axes that have not confirmed closed loop are asked again this often (s)
+REARM_PERIOD_S = 0.25
+
 
 class DriverFault(RuntimeError):
     """The motors cannot be trusted any more (lost heartbeat, axis error, left closed loop)."""
@@ -227,14 +230,16 @@ class TorqueDriver:
             since = {a.node_id: a.heartbeats for a in self.axes}
             for a in self.axes:
                 a.home_turns = None
-        for a in self.axes:
-            self._send(P.encode(a.node_id, "Clear_Errors", Identify=0))
-            self._send(P.encode(a.node_id, "Set_Controller_Mode", Control_Mode=int(ControlMode.TORQUE_CONTROL),
-                                Input_Mode=int(InputMode.PASSTHROUGH)))
-            self._send(P.encode(a.node_id, "Set_Input_Torque", Input_Torque=0.0))
-            self._send(P.encode(a.node_id, "Set_Axis_State", Axis_Requested_State=int(AxisState.CLOSED_LOOP_CONTROL)))
         confirmed: set[int] = set()
+        last_request = -math.inf
         while True:
+            # a controller that came up after the first request (booting, or it joined the bus
+            # late) never saw it: ask again, as a host does, until the axis confirms closed loop
+            if time.monotonic() - last_request >= REARM_PERIOD_S:
+                for a in self.axes:
+                    if a.node_id not in confirmed:
+                        self._request_closed_loop(a.node_id)
+                last_request = time.monotonic()
             with self._lock:
                 for a in self.axes:
                     if (a.heartbeats > since[a.node_id] and a.state == AxisState.CLOSED_LOOP_CONTROL
@@ -261,6 +266,13 @@ class TorqueDriver:
             for a in self.axes:
                 self._send(P.encode(a.node_id, "Set_Input_Torque", Input_Torque=0.0))
             time.sleep(0.02)
+
+    def _request_closed_loop(self, node_id: int) -> None:
+        self._send(P.encode(node_id, "Clear_Errors", Identify=0))
+        self._send(P.encode(node_id, "Set_Controller_Mode", Control_Mode=int(ControlMode.TORQUE_CONTROL),
+                            Input_Mode=int(InputMode.PASSTHROUGH)))
+        self._send(P.encode(node_id, "Set_Input_Torque", Input_Torque=0.0))
+        self._send(P.encode(node_id, "Set_Axis_State", Axis_Requested_State=int(AxisState.CLOSED_LOOP_CONTROL)))
 
     def clamp(self, values: Sequence[float]) -> list[float]:
         """``values`` clamped to [torque_min, torque_max]; ValueError for a wrong count or NaN."""
