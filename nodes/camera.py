@@ -11,7 +11,8 @@ consumer can tell how old a frame is (``now - capture_time``) and whether frames
 
 A stalled source (no frame for ``stall_timeout_s``) or a lost one (stream closed, device gone)
 is logged as an error and raised: the node fails and, with ``restart: never``, the run stops with
-exit code 1. A video file without ``loop_file`` ends the node cleanly after its last frame.
+exit code 1 (unless STOP arrives within 0.3 s: a source that vanishes because the run is stopping
+is the end of the run). A video file without ``loop_file`` ends the node cleanly after its last frame.
 """
 
 from __future__ import annotations

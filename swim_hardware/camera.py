@@ -106,17 +106,23 @@ class FrameGrabber:
             why = f"USB camera index {target} could not be opened (no such device, or it is busy)"
         elif self.kind == "stream":
             # an IP camera that is still booting refuses connections: keep trying until the timeout
+            # (only then: a 404 or a stream without video will not get better)
             deadline = time.monotonic() + open_timeout_s
             read_ms = int(max(1.0, 2 * self.stall_timeout_s) * 1000)
             while True:
                 ms = int(max(0.1, deadline - time.monotonic()) * 1000)
                 cap = cv2.VideoCapture(target, cv2.CAP_FFMPEG,
                                        [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, ms, cv2.CAP_PROP_READ_TIMEOUT_MSEC, read_ms])
-                if cap.isOpened() or time.monotonic() >= deadline:
+                if cap.isOpened():
+                    why = ""
                     break
                 cap.release()
+                why = _diagnose_stream(target)
+                if not why.startswith("connection refused") or time.monotonic() >= deadline:
+                    if why.startswith("connection refused"):
+                        why += f" (tried for {open_timeout_s:g} s)"
+                    break
                 time.sleep(0.2)
-            why = "" if cap.isOpened() else _diagnose_stream(target) + f" (tried for {open_timeout_s:g} s)"
         else:
             if not os.path.isfile(target):
                 raise CameraOpenError(f"camera source {self.source!r}: no such video file "

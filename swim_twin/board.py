@@ -182,8 +182,9 @@ def set_board_pose(model, data, placement: BoardPlacement | None, forward: bool 
     else:
         data.mocap_pos[mid] = (placement.x, placement.y, placement.z)
         data.mocap_quat[mid] = mat_to_quat(placement.rotation())
-    if forward:
+    if forward:  # positions and the cameras' poses, nothing of the dynamics
         mujoco.mj_kinematics(model, data)
+        mujoco.mj_camlight(model, data)
 
 
 def parse_pose_request(payload: bytes | str | dict) -> BoardPlacement | None:

@@ -215,6 +215,51 @@ def test_pixel_to_table_maps_object_tops_at_their_height(calibrated):
     assert np.abs(back - px).max() < 1e-6
 
 
+def test_calibrate_api_on_rendered_views_and_too_few_views():
+    """``calibrate`` on images (no stream): the deterministic view poses, the homography, and the
+    error that names the views where the board was not found."""
+    import mujoco
+
+    from spirob.builder import scene_xml
+    from swim_hardware.calibration import calibrate
+    from swim_hardware.cli import view_poses
+    from swim_twin.board import BoardPlacement, set_board_pose
+    from swim_twin.camera import TwinCamera, TwinCameraSpec, insert_into_scene
+
+    poses = view_poses(12, (0.36, 0.27), (0.175, 0.0, 0.70), 4 / 3)
+    assert poses == view_poses(12, (0.36, 0.27), (0.175, 0.0, 0.70), 4 / 3)  # deterministic
+    tilts = [math.degrees(math.acos(BoardPose.of(p).rotation()[2, 2])) for p in poses]
+    assert max(tilts) <= 30.01 and min(tilts) >= 14.9 and len({p.yaw for p in poses}) >= 8
+    spec = TwinCameraSpec()
+    model = mujoco.MjModel.from_xml_string(insert_into_scene(scene_xml(None), spec))
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    board = Checkerboard(9, 6, 0.03)
+    flat = [BoardPose(0.12, 0.22, 0.003), BoardPose(0.30, -0.22, 0.003)]
+    with TwinCamera(model, spec, seed=5) as cam:
+        def shot(pose):
+            set_board_pose(model, data, None if pose is None else BoardPlacement(*pose))
+            return cam.render(data)
+
+        views = [shot(p) for p in poses]
+        tables = [shot(p) for p in flat]
+        empty = shot(None)
+    cal = calibrate(views, board, tables, flat)
+    assert cal.views == 12 and cal.rms_px < 0.5 and cal.plane_error_mm["mean"] < 1.0
+    assert cal.plane_error_mm["source"] == "table views"
+    import cv2
+
+    uv = np.array([[50.0, 60.0], [320.0, 240.0], [600.0, 420.0]])
+    und = cv2.undistortPoints(uv.reshape(-1, 1, 2), cal.camera_matrix, cal.dist_coeffs, P=cal.camera_matrix,
+                              criteria=(3, 100, 1e-10)).reshape(-1, 2)
+    h = np.column_stack([und, np.ones(3)]) @ cal.homography.T
+    np.testing.assert_allclose(h[:, :2] / h[:, 2:], cal.pixel_to_table(uv, 0.0), atol=1e-9)
+    with pytest.raises(CalibrationError, match=r"needs >= 3 views .* got 2 \(not found in views \[1\]\)"):
+        calibrate([views[0], empty, views[2]], board, tables[0], flat[0], min_views=3)
+    with pytest.raises(CalibrationError, match="table view 0: the flat board was not detected"):
+        calibrate(views[:3], board, empty, flat[0], min_views=3)
+
+
 def test_calibrate_by_hand_takes_a_view_when_the_board_rests_somewhere_new(tmp_path):
     """Without --place-board-url: the board moves on its own (every 0.6 s, like a person), the
     command takes views when it rests somewhere new, then asks for each flat placement."""

@@ -145,11 +145,15 @@ def test_bad_sources_say_what_is_wrong(source, message):
 
 def test_unreachable_and_wrong_streams_say_why(tmp_path):
     port = _free_port()
-    with pytest.raises(CameraOpenError, match=f"connection refused by 127.0.0.1:{port}"):
-        FrameGrabber(f"http://127.0.0.1:{port}/stream.mjpg", open_timeout_s=2)
-    with MjpegServer() as srv:  # a server, but the wrong path
+    t0 = time.monotonic()
+    with pytest.raises(CameraOpenError, match=rf"connection refused by 127.0.0.1:{port} .*\(tried for 1 s\)"):
+        FrameGrabber(f"http://127.0.0.1:{port}/stream.mjpg", open_timeout_s=1)  # retried: a booting camera
+    assert 0.9 < time.monotonic() - t0 < 2.0
+    with MjpegServer() as srv:  # a server, but the wrong path: no retrying
+        t0 = time.monotonic()
         with pytest.raises(CameraOpenError, match="answered HTTP 404"):
-            FrameGrabber(f"http://127.0.0.1:{srv.port}/nothing", open_timeout_s=2)
+            FrameGrabber(f"http://127.0.0.1:{srv.port}/nothing", open_timeout_s=5)
+        assert time.monotonic() - t0 < 1.5
     not_video = tmp_path / "notes.txt"
     not_video.write_text("not a video")
     with pytest.raises(CameraOpenError, match="could not be opened as a video"):
@@ -282,7 +286,7 @@ def test_a_stalled_or_dead_stream_ends_the_run_with_a_clear_error(tmp_path, stre
 
 def test_camera_node_with_a_bad_source_fails_clearly(tmp_path):
     port = _free_port()
-    r = _run(_flow(tmp_path, f"http://127.0.0.1:{port}/stream.mjpg", sink=False), timeout=60)
+    r = _run(_flow(tmp_path, f"http://127.0.0.1:{port}/stream.mjpg", ", open_timeout_s: 1.0", sink=False), timeout=60)
     assert r.returncode == 1
     assert f"connection refused by 127.0.0.1:{port} (is the camera server running?)" in r.stderr
     assert "ERROR: node 'cam' exited with code 1" in r.stderr
