@@ -126,7 +126,7 @@ def detect_corners(image: np.ndarray, board: Checkerboard, flags: int | None = N
     """(N, 2) sub-pixel inner corners in the board's canonical order, or None if not found.
 
     ``findChessboardCornersSB`` may start from any corner; the canonical order is the one seen
-    from the printed face (board x to y turns clockwise in the image, v pointing down) whose
+    from the printed face (board x to y turns counter-clockwise on screen: u right, v down) whose
     first outer square is black.
     """
     import cv2

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import socket
 import subprocess
 import sys
 import threading
@@ -386,3 +387,21 @@ def test_calibrate_command_usage_errors(tmp_path):
     assert r.returncode == 2 and "one side must have an even and the other an odd" in r.stderr
     r = run("--camera", str(tmp_path / "none.mp4"), "--table-pose", "0.2,0.2,0")
     assert r.returncode == 1 and "no such video file" in r.stderr
+    from swim_twin.mjpeg import MjpegServer
+
+    with MjpegServer() as srv:  # a camera, but nobody at the board endpoint
+        stop = threading.Event()
+
+        def frames() -> None:
+            while not stop.is_set():
+                srv.publish(np.full((480, 640, 3), 128, np.uint8))
+                stop.wait(1 / 30)
+
+        threading.Thread(target=frames, daemon=True).start()
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        r = run("--camera", srv.url, "--table-pose", "0.2,0.2,0", "--place-board-url", f"http://127.0.0.1:{port}/board")
+        stop.set()
+    assert r.returncode == 1 and f"--place-board-url http://127.0.0.1:{port}/board: request failed" in r.stderr
+    assert "Connection refused" in r.stderr
