@@ -137,21 +137,69 @@ def run(node, params: Params) -> None:
             bus.shutdown()
 
 
+class Player:
+    """What each tick sends: the rows of the latest commands message in turn, then hold or zero."""
+
+    def __init__(self, n_axes: int, play: int, on_empty: str) -> None:
+        import collections
+
+        self.n, self.play, self.on_empty = n_axes, play, on_empty
+        self.pending: collections.deque = collections.deque()
+        self.current = [0.0] * n_axes
+        self.kind: str | None = None
+        self.played = 0
+        self.source_closed = False
+
+    def load(self, value: Array) -> None:
+        """Replace whatever was not played yet; ValueError (nothing changes) for a malformed message."""
+        rows = commands_rows(value, self.n, self.play)
+        self.pending.clear()
+        self.pending.extend(rows)
+        self.kind = value.kind
+
+    def next_row(self) -> tuple[list[float], bool]:
+        """The torques for this tick, and whether they end a sequence (or the last commands)."""
+        if self.pending:
+            self.current = self.pending.popleft()
+            self.played += 1
+            return self.current, not self.pending and (self.kind == "command_sequence" or self.source_closed)
+        if self.on_empty == "zero":
+            self.current = [0.0] * self.n
+        return self.current, False
+
+
+def _drop_queued_ticks(node) -> tuple[list, int]:
+    """The events queued right now, without their ticks (returned in order), and how many ticks were dropped.
+
+    Ticks queue up while the node is busy (arming, a loaded machine); played in a burst they would
+    hold rows for a few ms each. Dropped, a row is held for a whole tick (the sequence runs late
+    instead), and after arming the first row waits for a tick that is on time.
+    """
+    kept, dropped = [], 0
+    ev = node.next(timeout=0)
+    while ev is not None:
+        if ev.type == "INPUT" and ev.id == "tick":
+            dropped += 1
+        else:
+            kept.append(ev)
+            if ev.type == "STOP":
+                break
+        ev = node.next(timeout=0)
+    return kept, dropped
+
+
 def _loop(node, params: Params, driver, names: list[str]) -> None:
     """Play commands at the tick rate until STOP, a finished sequence, or a fault (raised)."""
     import collections
     import time
 
-    n = driver.n
-    pending: collections.deque = collections.deque()
-    current = [0.0] * n
-    kind = None  # kind of the message being played
-    played_any = False
+    player = Player(driver.n, params.play, params.on_empty)
     finish_at = None
-    commands_closed = False
     last_state = 0.0
+    kept, coalesced = _drop_queued_ticks(node)  # the ticks that queued up while arming
+    held = collections.deque(kept)  # events read ahead while dropping late ticks
     while True:
-        ev = node.next(timeout=0.05)
+        ev = held.popleft() if held else node.next(timeout=0.05)
         driver.check()  # a lost heartbeat or an axis error ends the run with that reason
         now = time.monotonic()
         if finish_at is not None and now >= finish_at:
@@ -163,34 +211,32 @@ def _loop(node, params: Params, driver, names: list[str]) -> None:
             return
         if ev.type == "INPUT" and ev.id == "commands":
             try:
-                rows = commands_rows(ev.value, n, params.play)
+                player.load(ev.value)
             except ValueError as exc:
                 node.logger.error("refusing commands message (not applied): %s", exc)
                 continue
-            pending.clear()
-            pending.extend(rows)
-            kind, finish_at = ev.value.kind, None
+            finish_at = None
         elif ev.type == "INPUT" and ev.id == "tick":
-            if pending:
-                current = pending.popleft()
-                played_any = True
-                if not pending and (kind == "command_sequence" or commands_closed):
-                    node.send_output("done", Text(f"played a {kind} to its end"))
-                    if params.finish_when_done:
-                        finish_at = now + params.settle_s
-            elif params.on_empty == "zero":
-                current = [0.0] * n
-            sent = driver.send_torques(current)
+            kept, dropped = _drop_queued_ticks(node)
+            held.extend(kept)
+            coalesced += dropped
+            row, finished = player.next_row()
+            sent = driver.send_torques(row)
             node.send_output("executed", Array(sent, names=names, units="N m"))
             lengths = driver.tendon_lengths()
             if lengths is not None:
                 node.send_output("tendons", Array(lengths, names=names, units="m"))
+            if finished:
+                node.send_output("done", Text(f"played a {player.kind} to its end"))
+                if params.finish_when_done:
+                    finish_at = now + params.settle_s
             if now - last_state >= 1.0:
                 last_state = now
-                node.send_output("state", Record(driver.status(), schema="can_motor_state"))
+                node.send_output("state", Record({**driver.status(), "ticks_coalesced": coalesced},
+                                                 schema="can_motor_state"))
         elif ev.type == "INPUT_CLOSED" and ev.id == "commands":
-            commands_closed = True
-            if not pending and played_any and params.finish_when_done and finish_at is None:
+            player.source_closed = True
+            if not player.pending and player.played and params.finish_when_done and finish_at is None:
                 finish_at = now + params.settle_s
         elif ev.type == "UPSTREAM_FAILED":
             node.logger.error("commands source %s failed (%s): zero torque, idling the motors", ev.upstream, ev.value)

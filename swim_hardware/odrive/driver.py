@@ -161,6 +161,7 @@ class TorqueDriver:
         self._armed = False
         self._homing = False
         self._fault: Optional[str] = None
+        self.fault_at: Optional[float] = None  # time.monotonic() of the fault
         self._closed = False
         self._logged_kinds: set[str] = set()
         self._started = time.monotonic()
@@ -442,6 +443,7 @@ class TorqueDriver:
             if self._fault is not None:
                 return
             self._fault = reason
+            self.fault_at = time.monotonic()
             was_armed = self._armed
         log.error("motor fault: %s", reason)
         if was_armed:

@@ -206,6 +206,17 @@ def check_can_log(tmp_path: Path, run_id: str, out: str, twin: Twin) -> None:
     assert twin.device.counters()["received"] == tx  # every frame the host sent reached the controllers
 
 
+def _chunk_ends(values: list[tuple[float, float]]) -> int:
+    """How often a chunk's 8th row (0.08) was followed by the next chunk's first row (0.01)."""
+    n, seen_end = 0, False
+    for _, v in values:
+        if v == f32(0.08):
+            seen_end = True
+        elif v == f32(0.01) and seen_end:
+            n, seen_end = n + 1, False
+    return n
+
+
 def first_times(values: list[tuple[float, float]], wanted: list[float]) -> list[float]:
     """The time each wanted value was first applied, in order (each after the previous)."""
     times, i = [], 0
@@ -274,10 +285,8 @@ def test_ctrl_c_leaves_the_motors_at_zero_torque_and_idle(twin, tmp_path):
     proc = launch(flow, twin, run_id)
     out = Output(proc)
     try:
-        # the 8th row of a chunk, then the first row of the next chunk
-        assert wait_until(lambda: f32(0.01) in [v for _, v in twin.values(0)[
-            next((i for i, (_, v) in enumerate(twin.values(0)) if v == f32(0.08)), 10 ** 9):]], 20.0, 0.02), \
-            "".join(out.lines)
+        # the second chunk played to its 8th row, then the third chunk's first row
+        assert wait_until(lambda: _chunk_ends(twin.values(0)) >= 2, 20.0, 0.02), "".join(out.lines)
         assert twin.device.status(0).state is AxisState.CLOSED_LOOP_CONTROL
         proc.send_signal(signal.SIGINT)
         rc = proc.wait(20)
@@ -289,9 +298,11 @@ def test_ctrl_c_leaves_the_motors_at_zero_torque_and_idle(twin, tmp_path):
     twin.assert_idle_and_safe()
     values = [v for _, v in twin.values(0)]
     assert max(values) == f32(0.08), "play=8: rows 9..15 of a chunk are never played"
-    i = values.index(f32(0.08))
+    i = values.index(f32(0.08), values.index(f32(0.01), values.index(f32(0.08)) + 1))  # second chunk's last row
     j = values.index(f32(0.01), i)
-    assert j - i >= 3 and set(values[i:j]) == {f32(0.08)}  # held (on_empty=hold) until the next chunk
+    # held (on_empty=hold) until the next chunk: 1.2 s period - 8 rows of 0.1 s = ~4 ticks
+    assert j - i >= 2 and set(values[i:j]) == {f32(0.08)}, values
+    assert values[i - 7:i + 1] == [f32(0.01 * (k + 1)) for k in range(8)]  # rows 1..8, one tick each
     assert "motors idle (confirmed by heartbeats)" in text
     check_can_log(tmp_path, run_id, text, twin)
 

@@ -375,10 +375,11 @@ def test_driver_faults_within_the_heartbeat_timeout_when_the_device_falls_silent
         stopped = time.monotonic()
         last = max(a.last_heartbeat for a in drv.axes)
         assert wait_until(lambda: drv.fault is not None, 2.0)
-        faulted = time.monotonic()
+        faulted = drv.fault_at
         print(f"fault {faulted - stopped:.3f} s after the device stopped, {faulted - last:.3f} s after its last heartbeat")
         assert "heartbeat lost" in drv.fault and "motor (node" in drv.fault
-        assert faulted - stopped <= 0.5 + 0.05 and faulted - last <= 0.5 + 0.05
+        # 0.5 s after the last heartbeat; the margin is for a loaded machine (typically 5-15 ms)
+        assert 0.5 <= faulted - last <= 0.5 + 0.08 and faulted - stopped <= 0.5 + 0.08
         with pytest.raises(DriverFault, match="heartbeat lost"):
             drv.send_torques([0.05, 0.05])
     finally:
