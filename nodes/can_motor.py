@@ -52,6 +52,8 @@ SPEC = NodeSpec(
         "executed": Port("torques actually sent this tick (axes,) N m", (Array,)),
         "state": Port("axis states, errors, heartbeat ages, CAN counters (~1 Hz and at the end)", (Record,)),
         "done": Port("a command sequence finished", (Text,)),
+        "played": Port("the rows of a commands message ran out (direct deployment: time to query again)",
+                       (Text,)),
     },
 )
 
@@ -167,6 +169,11 @@ class Player:
             self.current = [0.0] * self.n
         return self.current, False
 
+    @property
+    def emptied(self) -> bool:
+        """Something was played and nothing is left: the last message's rows have run out."""
+        return self.played > 0 and not self.pending
+
 
 def _drop_queued_ticks(node) -> tuple[list, int]:
     """The events queued right now, without their ticks (returned in order), and how many ticks were dropped.
@@ -220,8 +227,11 @@ def _loop(node, params: Params, driver, names: list[str]) -> None:
             kept, dropped = _drop_queued_ticks(node)
             held.extend(kept)
             coalesced += dropped
+            was_pending = bool(player.pending)
             row, finished = player.next_row()
             sent = driver.send_torques(row)
+            if was_pending and player.emptied:
+                node.send_output("played", Text(f"played the last row of a {player.kind}"))
             node.send_output("executed", Array(sent, names=names, units="N m"))
             lengths = driver.tendon_lengths()
             if lengths is not None:

@@ -67,7 +67,7 @@ def run(node, params: Params) -> None:
         from swim_deploy.rectify import PolicyView
         from swim_hardware.calibration import Calibration
 
-        prepare = PolicyView(Calibration.load(params.calibration)).warp
+        prepare = PolicyView(Calibration.load(params.calibration))
     server = PolicyServer(params.checkpoint, params.extra_latency_ms, params.seed, prepare, params.threads)
     node.logger.info("loaded %s (%s), extra latency %.0f ms", params.checkpoint, server.policy.meta.get("method"),
                      params.extra_latency_ms)
