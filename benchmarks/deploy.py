@@ -1,0 +1,261 @@
+"""Deployment figures, run by hand; one function per figure, ``--only NAME`` picks figures.
+
+    MUJOCO_GL=egl .venv/bin/python benchmarks/deploy.py --only segmentation [--conditions N]
+
+segmentation: every held-out test condition (50 packing, 50 reaching, 100 grasping) laid out on
+the physical twin (``TwinPlant.layout``: hand-placement error of the frozen twin config), its
+first frame rendered by the twin's camera and JPEG-compressed as its MJPEG stream does, then
+``segment`` -> ``estimate_scene`` through the twin's calibration (``configs/calibration/twin.yaml``,
+made here with ``swim_hardware.calibration.calibrate`` on the twin if the file is missing).
+Errors are against the twin's true placed poses. Targets (issue): centroid p95 <= 2 mm, colour
+and shape accuracy >= 99 %.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Callable
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from spirob.sampling import default_count, get_condition  # noqa: E402
+from spirob.scene import SHAPE_NAMES, Role, SceneSpec, Shape, Task  # noqa: E402
+from swim_deploy.scene_estimate import (  # noqa: E402
+    NOMINAL_OBJECT_HEIGHT, PARALLAX, SceneEstimateError, estimate_scene, height_of, place)
+from swim_deploy.segmentation import segment, yaw_error  # noqa: E402
+
+CALIBRATION = ROOT / "configs" / "calibration" / "twin.yaml"
+MATCH_RADIUS = 0.015  # m: a detection this close to a true object is that object
+
+
+# ----- the twin's camera and calibration -----------------------------------------------------
+class TwinFrames:
+    """First frames of conditions laid out on the twin, as its MJPEG stream delivers them."""
+
+    def __init__(self) -> None:
+        from swim_twin.camera import insert_into_scene
+        from swim_twin.config import load
+        from swim_twin.plant import TwinPlant
+        from swim_twin.rig import camera_spec
+
+        self.cfg = load()
+        self.cam_spec = camera_spec(self.cfg)
+        self.plant = TwinPlant(self.cfg, scene_transform=lambda xml: insert_into_scene(xml, self.cam_spec))
+        self._camera = None
+        self._model = None
+
+    def camera(self):
+        from swim_twin.camera import TwinCamera
+
+        if self._model is not self.plant.model:
+            if self._camera is not None:
+                self._camera.close()
+            self._camera = TwinCamera(self.plant.model, self.cam_spec, seed=0)
+            self._model = self.plant.model
+        return self._camera
+
+    def frame(self) -> np.ndarray:
+        rgb = self.camera().render(self.plant.env.data)
+        ok, buf = cv2.imencode(".jpg", rgb[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, self.cam_spec.jpeg_quality])
+        if not ok:
+            raise RuntimeError("JPEG encoding failed")
+        return np.ascontiguousarray(cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1])
+
+    def layout(self, spec: SceneSpec, placement_seed: int) -> SceneSpec:
+        return self.plant.layout(spec, placement_seed)
+
+    def calibrate(self):
+        """A fresh calibration on the twin, as ``swim-flow calibrate --place-board-url`` makes it."""
+        from swim_hardware.calibration import BoardPose, Checkerboard, calibrate
+        from swim_hardware.cli import view_poses
+        from swim_twin.board import BoardPlacement, set_board_pose
+
+        board = Checkerboard()
+        spec = get_condition(Task.PACKING, "train", 0)
+        self.layout(spec, 0)
+        m, d = self.plant.model, self.plant.env.data
+
+        def shot(pose) -> np.ndarray:
+            set_board_pose(m, d, BoardPlacement(*(float(v) for v in pose)))
+            return self.frame()
+
+        size = ((board.cols + 3) * board.square, (board.rows + 3) * board.square)
+        w, h = self.cam_spec.width, self.cam_spec.height
+        views = [shot(p) for p in view_poses(15, size, (0.175, 0.0, 0.70), w / h)]
+        flats = [BoardPose(0.20, 0.22, 0.003, 0.0, 0.0, 0.0), BoardPose(0.36, -0.05, 0.003, 0.0, 0.0, 90.0)]
+        checks = [BoardPose(0.25, -0.25, 0.003, 0.0, 0.0, 30.0)]
+        tables = [shot(p) for p in flats]
+        check_views = [(shot(p), p) for p in checks]
+        set_board_pose(m, d, None)
+        return calibrate(views, board, tables, flats, check_views)
+
+
+def load_calibration(path: Path, frames: TwinFrames):
+    from swim_hardware.calibration import Calibration
+
+    if path.is_file():
+        return Calibration.load(path), f"{path.relative_to(ROOT) if path.is_relative_to(ROOT) else path}"
+    cal = frames.calibrate()
+    return cal, (f"made now on the twin (no {path.name}): RMS {cal.rms_px:.2f} px, "
+                 f"plane error mean {cal.plane_error_mm['mean']:.2f} mm")
+
+
+# ----- figures --------------------------------------------------------------------------------
+def _pct(v: list[float], q: float) -> float:
+    return float(np.percentile(v, q)) if v else float("nan")
+
+
+def _conditions(n: int | None) -> list[SceneSpec]:
+    out = []
+    for task in (Task.PACKING, Task.REACHING, Task.GRASPING):
+        count = default_count(task, "test") if n is None else min(n, default_count(task, "test"))
+        out += [get_condition(task, "test", i) for i in range(count)]
+    return out
+
+
+def figure_segmentation(args: argparse.Namespace) -> dict:
+    """Segmentation and scene estimate on the twin's first frames of every test condition."""
+    frames = TwinFrames()
+    cal, cal_src = load_calibration(Path(args.calibration), frames)
+    specs = _conditions(args.conditions)
+    modes: dict[str, Callable] = {
+        "parallax (default)": lambda det, truth: height_of(det, PARALLAX, cal),
+        f"one nominal {1000 * NOMINAL_OBJECT_HEIGHT:.1f} mm": lambda det, truth: NOMINAL_OBJECT_HEIGHT,
+        "measured per object": lambda det, truth: truth.height if truth is not None else NOMINAL_OBJECT_HEIGHT,
+    }
+    pos = {k: [] for k in modes}
+    yaw: dict[Shape, list[float]] = {s: [] for s in Shape}
+    size_err, height_err = [], []
+    n_obj = colour_ok = shape_ok = missed = spurious = 0
+    scenes_ok, target_ok, refused = 0, 0, []
+    t_seg, t_est = [], []
+    wrong: list[str] = []
+    for k, spec in enumerate(specs):
+        truth = frames.layout(spec, placement_seed=k)
+        img = frames.frame()
+        t0 = time.perf_counter()
+        dets = segment(img)
+        t1 = time.perf_counter()
+        try:
+            est = estimate_scene(dets, cal, spec.instruction, spec.task)
+        except SceneEstimateError as exc:
+            est = None
+            refused.append(f"{spec.condition_id}: {exc}")
+        t2 = time.perf_counter()
+        t_seg.append(t1 - t0)
+        t_est.append(t2 - t1)
+        placed = [place(d, cal, height_of(d, PARALLAX, cal)) for d in dets]
+        used: set[int] = set()
+        for obj in truth.objects:
+            n_obj += 1
+            near = [(math.hypot(p.x - obj.x, p.y - obj.y), i) for i, p in enumerate(placed) if i not in used]
+            dist, i = min(near, default=(math.inf, -1))
+            if dist > MATCH_RADIUS:
+                missed += 1
+                wrong.append(f"{spec.condition_id}: {obj.name} not found")
+                continue
+            used.add(i)
+            det = dets[i]
+            colour_ok += det.colour is obj.colour
+            shape_ok += det.shape is obj.shape
+            if det.colour is not obj.colour or det.shape is not obj.shape:
+                wrong.append(f"{spec.condition_id}: {obj.name} seen as {det.name} ({det.features})")
+            for mode, fn in modes.items():
+                p = place(det, cal, fn(det, obj))
+                pos[mode].append(1000 * math.hypot(p.x - obj.x, p.y - obj.y))
+            p = placed[i]
+            height_err.append(1000 * (p.height - obj.height))
+            size_err.append(1000 * (p.size - obj.size))
+            if det.shape is obj.shape:
+                yaw[obj.shape].append(math.degrees(yaw_error(p.yaw, obj.yaw, obj.shape)))
+        spurious += len(dets) - len(used)
+        if len(dets) > len(used):
+            wrong.append(f"{spec.condition_id}: spurious {[dets[i].name for i in range(len(dets)) if i not in used]}")
+        if est is not None:
+            scenes_ok += 1
+            if spec.task is Task.PACKING:
+                target_ok += est.target is None and est.direction is truth.direction
+            elif est.target is not None and truth.target is not None:
+                target_ok += (est.target.colour, est.target.shape) == (truth.target.colour, truth.target.shape) and \
+                    math.hypot(est.target.x - truth.target.x, est.target.y - truth.target.y) < MATCH_RADIUS
+    n_scene = len(specs)
+    res = {
+        "calibration": cal_src, "scenes": n_scene, "objects": n_obj,
+        "colour_accuracy": colour_ok / max(n_obj, 1), "shape_accuracy": shape_ok / max(n_obj, 1),
+        "missed": missed, "spurious": spurious, "scenes_estimated": scenes_ok, "targets_right": target_ok,
+        "refused": refused, "problems": wrong,
+        "centroid_mm": {m: {"p50": _pct(v, 50), "p95": _pct(v, 95), "max": max(v, default=float("nan"))}
+                        for m, v in pos.items()},
+        "yaw_deg": {s.value: {"n": len(v), "p50": _pct(v, 50), "p95": _pct(v, 95), "max": max(v, default=float("nan"))}
+                    for s, v in yaw.items() if s is not Shape.CYLINDER},
+        "size_error_mm": {"p5": _pct(size_err, 5), "p50": _pct(size_err, 50), "p95": _pct(size_err, 95)},
+        "height_error_mm": {"p5": _pct(height_err, 5), "p50": _pct(height_err, 50), "p95": _pct(height_err, 95)},
+        "ms_per_frame": {"segment_p50": 1000 * _pct(t_seg, 50), "segment_p95": 1000 * _pct(t_seg, 95),
+                         "estimate_p50": 1000 * _pct(t_est, 50), "estimate_p95": 1000 * _pct(t_est, 95)},
+    }
+    _print_segmentation(res)
+    return res
+
+
+def _print_segmentation(r: dict) -> None:
+    ok = lambda good: "ok" if good else "MISSED"  # noqa: E731
+    print(f"segmentation on the twin: {r['scenes']} test scenes, {r['objects']} objects; calibration: {r['calibration']}")
+    print(f"  colour accuracy   {100 * r['colour_accuracy']:6.2f} %   (target >= 99 %: {ok(r['colour_accuracy'] >= 0.99)})")
+    print(f"  shape accuracy    {100 * r['shape_accuracy']:6.2f} %   (target >= 99 %: {ok(r['shape_accuracy'] >= 0.99)})")
+    print(f"  missed objects    {r['missed']:6d}     spurious detections {r['spurious']} (the robot among them)")
+    print(f"  scenes estimated  {r['scenes_estimated']:6d}/{r['scenes']}  right target/direction {r['targets_right']}")
+    print("  centroid error, mm (table frame, vs the twin's true placed poses), by how heights are known:")
+    print(f"    {'heights':28s} {'p50':>6s} {'p95':>6s} {'max':>6s}")
+    for mode, v in r["centroid_mm"].items():
+        flag = f"  (target p95 <= 2 mm: {ok(v['p95'] <= 2.0)})" if "default" in mode else ""
+        print(f"    {mode:28s} {v['p50']:6.2f} {v['p95']:6.2f} {v['max']:6.2f}{flag}")
+    print("  yaw error, deg (table frame, modulo each shape's symmetry):")
+    print(f"    {'shape':20s} {'n':>4s} {'p50':>6s} {'p95':>6s} {'max':>6s}")
+    for s, v in r["yaw_deg"].items():
+        print(f"    {SHAPE_NAMES[Shape(s)]:20s} {v['n']:4d} {v['p50']:6.2f} {v['p95']:6.2f} {v['max']:6.2f}")
+    se, he = r["size_error_mm"], r["height_error_mm"]
+    print(f"  size (circumradius) error, mm: p5 {se['p5']:+.2f}  p50 {se['p50']:+.2f}  p95 {se['p95']:+.2f}")
+    print(f"  parallax height error, mm:     p5 {he['p5']:+.2f}  p50 {he['p50']:+.2f}  p95 {he['p95']:+.2f}")
+    t = r["ms_per_frame"]
+    print(f"  time per 640x480 frame, ms: segment p50 {t['segment_p50']:.1f} / p95 {t['segment_p95']:.1f}; "
+          f"scene estimate p50 {t['estimate_p50']:.1f} / p95 {t['estimate_p95']:.1f}")
+    for line in r["refused"][:10]:
+        print(f"  refused: {line}")
+    for line in r["problems"][:20]:
+        print(f"  problem: {line}")
+
+
+FIGURES: dict[str, Callable[[argparse.Namespace], dict]] = {
+    "segmentation": figure_segmentation,
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--only", action="append", choices=sorted(FIGURES), help="figure(s) to run (default: all)")
+    ap.add_argument("--conditions", type=int, default=None, help="first N test conditions per task (default: all)")
+    ap.add_argument("--calibration", default=str(CALIBRATION), help="calibration YAML (made on the twin if missing)")
+    ap.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
+    args = ap.parse_args(argv)
+    out = {}
+    for name in args.only or list(FIGURES):
+        out[name] = FIGURES[name](args)
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=2, default=str))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
