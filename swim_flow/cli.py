@@ -3,17 +3,27 @@
 Plugins register through the entry-point group ``swim_flow.commands``; each value is a
 ``register(subparsers)`` callable. A plugin that fails to import does not break the other
 commands: it gets a placeholder command that explains the failure when invoked.
+
+Errors, for every command in one place (:func:`run_command`): a user error
+(:class:`swim_flow.errors.UserError` and its subclasses, or a missing/unreadable path) prints
+``swim-flow <command>: error: <message>`` and exits 2, like a bad option does; any other exception
+is a bug and keeps its traceback. ``swim-flow --debug ...`` or ``SWIM_FLOW_DEBUG=1`` shows the
+traceback of user errors as well.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
+import traceback
 from importlib import metadata
 from pathlib import Path
 
-EXIT_INVALID = 2
+from . import errors
+
+EXIT_INVALID = errors.EXIT_USER_ERROR
 
 
 def _load(path: str, overrides: list[str] | None = None):
@@ -23,9 +33,12 @@ def _load(path: str, overrides: list[str] | None = None):
         return load(path, overrides)
     except DataflowError as exc:
         n = len(exc.problems)
-        print(f"{path}: {n} problem{'s' if n != 1 else ''}:", file=sys.stderr)
-        for p in exc.problems:
-            print(f"  {p}", file=sys.stderr)
+        if n == 1:  # one line, starting with file:line
+            print(exc.problems[0], file=sys.stderr)
+        else:
+            print(f"{path}: {n} problems:", file=sys.stderr)
+            for p in exc.problems:
+                print(f"  {p}", file=sys.stderr)
         raise SystemExit(EXIT_INVALID) from None
 
 
@@ -49,13 +62,17 @@ def cmd_run(args: argparse.Namespace) -> int:
     if only:
         unknown = sorted(set(only) - {n.id for n in df.nodes})
         if unknown:
-            print(f"--nodes: unknown node ids: {', '.join(unknown)}", file=sys.stderr)
-            return EXIT_INVALID
+            raise errors.UserError(f"--nodes: unknown node ids: {', '.join(unknown)} "
+                                   f"(nodes: {', '.join(n.id for n in df.nodes)})")
     df.zenoh.listen += args.listen
     df.zenoh.connect += args.connect
     opts = RunOptions(stop_after=args.stop_after, record=args.record, no_record=args.no_record,
                       quiet=args.quiet, only=only, run_id=args.run_id, summary=args.summary)
-    return Launcher(df, opts).run()
+    try:
+        launcher = Launcher(df, opts)
+    except ValueError as exc:  # a bad --run-id
+        raise errors.UserError(str(exc)) from None
+    return launcher.run()
 
 
 def cmd_nodes(args: argparse.Namespace) -> int:
@@ -154,6 +171,8 @@ def build_parser() -> tuple[argparse.ArgumentParser, list[tuple[str, str]]]:
         prog="swim-flow",
         description="Run YAML dataflows of node processes over Zenoh, recorded to Rerun.",
         epilog="Run `swim-flow <command> --help` for the options of each command.")
+    parser.add_argument("--debug", action="store_true",
+                        help="show the Python traceback of user errors too (or set SWIM_FLOW_DEBUG=1)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 
@@ -232,11 +251,34 @@ def _broken(name: str, value: str, msg: str) -> int:
     return 1
 
 
+def command_prog(parser: argparse.ArgumentParser, args: argparse.Namespace) -> str:
+    """``swim-flow world render``: the prog of the (sub)command that ``args`` selected."""
+    while True:
+        sub = next((a for a in parser._actions if isinstance(a, argparse._SubParsersAction)), None)
+        chosen = getattr(args, sub.dest, None) if sub is not None else None
+        if chosen not in getattr(sub, "choices", {}):
+            return parser.prog
+        parser = sub.choices[chosen]
+
+
+def run_command(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    """Run the parsed command. The one place where a user error becomes one line and exit 2."""
+    try:
+        return int(args.func(args) or 0)
+    except Exception as exc:
+        if not errors.is_user_error(exc):
+            raise  # a bug: the traceback is what a report needs
+        if getattr(args, "debug", False) or os.environ.get("SWIM_FLOW_DEBUG", "") not in ("", "0"):
+            traceback.print_exc()
+        print(errors.error_line(command_prog(parser, args), exc), file=sys.stderr)
+        return errors.EXIT_USER_ERROR
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
         parser, _ = build_parser()  # plugin imports can take a while: Ctrl-C here exits cleanly too
         args = parser.parse_args(argv)
-        return int(args.func(args) or 0)
+        return run_command(parser, args)
     except KeyboardInterrupt:  # Ctrl-C outside a run's own handling (loading, validating)
         return 130
 

@@ -13,7 +13,8 @@ from typing import Any
 
 import yaml
 
-from . import registry
+from . import registry, safe_yaml
+from .errors import UserError
 from .transport import DEFAULT_LEASE_MS
 from .spec import NodeSpec, build_params, param_type
 
@@ -123,10 +124,10 @@ class Problem:
 
     def __str__(self) -> str:
         loc = f"{self.file}:{self.line}" if self.line else self.file
-        return f"{loc}: {self.path or '<top>'}: {self.message}"
+        return f"{loc}: {self.path + ': ' if self.path else ''}{self.message}"
 
 
-class DataflowError(Exception):
+class DataflowError(UserError):
     """Raised with all problems of a dataflow file."""
 
     def __init__(self, problems: list[Problem]) -> None:
@@ -255,15 +256,10 @@ def load(path: str | Path, overrides: list[str] | None = None) -> Dataflow:
     path = Path(path)
     fname = str(path)
     problems: list[Problem] = []
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise DataflowError([Problem(fname, None, "", f"cannot read file: {exc.strerror}")]) from exc
-    try:
-        root = yaml.compose(text, Loader=yaml.SafeLoader)
-    except yaml.YAMLError as exc:
-        line = getattr(getattr(exc, "problem_mark", None), "line", None)
-        raise DataflowError([Problem(fname, None if line is None else line + 1, "", f"invalid YAML: {exc}")]) from exc
+    try:  # UTF-8 text, valid YAML, no alias bomb (safe_yaml.MAX_NODES nodes at most)
+        root = safe_yaml.compose(safe_yaml.read_text(path), fname)
+    except safe_yaml.UserFileError as exc:
+        raise DataflowError([Problem(fname, exc.line, "", exc.detail)]) from None
     if root is None:
         raise DataflowError([Problem(fname, 1, "", "file is empty")])
     lines: dict[tuple, int] = {}
@@ -464,8 +460,8 @@ def _apply_overrides(data: dict, overrides: list[str], problems: list[Problem], 
             problems.append(Problem(fname, None, where, f"no node with id {nid!r} (nodes: {', '.join(map(str, nodes))})"))
             continue
         try:
-            value = yaml.safe_load(raw) if raw.strip() else ""
-        except yaml.YAMLError:
+            value = safe_yaml.loads(raw, where) if raw.strip() else ""
+        except safe_yaml.UserFileError:
             value = raw
         tp = None
         try:
