@@ -20,7 +20,7 @@ from typing import Any, Mapping
 import numpy as np
 
 #: sha256 of configs/twin/spirob_twin.yaml as frozen on 2026-12-15, before any deployment trial.
-FROZEN_SHA256 = "to-be-filled"
+FROZEN_SHA256 = "2b91dfaf2343466873865c59f03ec217102c53c4b16d6c2dc59187230006d656"
 DEFAULT_PATH = Path(__file__).resolve().parent.parent / "configs" / "twin" / "spirob_twin.yaml"
 N_JOINTS = 24
 CONFIG_VERSION = 1
