@@ -26,8 +26,9 @@ class Params:
     torque_min: float = param(0.0, "lowest torque sent, N m (0: tendons only pull)")
     torque_max: float = param(0.15, "highest torque sent, N m")
     home_lengths: list[float] = param(
-        default_factory=lambda: [0.25, 0.25],
-        help="tendon lengths (m) at the reset pose, where the axes are armed; measure them on the rig")
+        default_factory=lambda: [0.4025, 0.4025],
+        help="tendon lengths (m) at the reset pose, where the axes are armed: default = the nominal SpiRob "
+             "model's (0.40248 m, straight); measure them on the rig")
     heartbeat_timeout_s: float = param(0.5, "fault when an axis sends no heartbeat for this long, s", ge=0.05)
     arm_timeout_s: float = param(2.0, "time allowed for the axes to confirm closed loop, s", ge=0.1)
     play: int = param(0, "rows of each command_chunk to play (0 = all; 8 = first 8 of 15); sequences play whole", ge=0)

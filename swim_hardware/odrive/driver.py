@@ -58,7 +58,7 @@ class DriverConfig:
     """Configuration of the tendon motors; ``names``/``home_lengths`` go with ``node_ids`` one-to-one."""
 
     node_ids: tuple[int, ...] = (0, 1)
-    home_lengths: tuple[float, ...] = (0.25, 0.25)
+    home_lengths: tuple[float, ...] = (0.4025, 0.4025)  # m: the nominal SpiRob model, straight
     names: tuple[str, ...] = ("left", "right")
     spool_radius: float = 0.008  # m
     torque_min: float = 0.0  # N m
