@@ -171,7 +171,8 @@ class ZenohCanBus(can.BusABC):
 
         ``endpoint``: where the listening bus listens and the others connect (required).
         ``listen``: this bus listens on ``endpoint`` (one per channel) instead of connecting.
-        ``local_listen``: the endpoint a connecting bus listens on so that peers mesh.
+        ``local_listen``: the endpoint a connecting bus listens on so that peers mesh (with
+        ``allow_remote`` across hosts, give an address the other hosts can reach).
         ``bitrate``: recorded only (frames are not paced). ``rx_queue_size``: 0 = unbounded;
         when bounded, frames arriving to a full queue are dropped and counted.
         """

@@ -446,3 +446,38 @@ def test_an_empty_endpoint_puts_the_bus_on_the_runs_hub(tmp_path):
     res = json.loads(out.read_text())
     assert res["states"] == ["IDLE", "IDLE"] and res["errors"] == [0, 0] and res["torques"] == [0.0, 0.0]
     assert {round(f32(v), 6) for v in (0.05, 0.07, 0.09, 0.11)} <= set(res["applied"])
+
+
+def test_commands_are_checked_and_played_as_configured():
+    import numpy as np
+
+    from nodes.can_motor import Player, commands_rows, log_path
+    from swim_flow.messages import Array
+
+    chunk = Array(np.arange(30, dtype=np.float64).reshape(15, 2) / 100, kind="command_chunk")
+    assert commands_rows(chunk, 2, 8) == (np.arange(16).reshape(8, 2) / 100).tolist()
+    seq = Array(np.zeros((15, 2)), kind="command_sequence")
+    assert len(commands_rows(seq, 2, 8)) == 15  # a sequence plays whole
+    for value, why in [(Array(np.zeros((3, 3)), kind="command_chunk"), r"shape \(3, 3\), expected \(N, 2\)"),
+                       (Array(np.zeros((0, 2)), kind="command_chunk"), "N >= 1"),
+                       (Array(np.zeros(2), kind="command_chunk"), r"shape \(2,\)"),
+                       (Array(np.array([[0.1, np.inf]]), kind="command_chunk"), "row 0 column 1 is inf"),
+                       (Array(np.zeros((2, 2)), kind=None), "kind None is not one of"),
+                       (Array(np.zeros((2, 2), dtype=np.complex64), kind="command_chunk"), "not real numeric")]:
+        with pytest.raises(ValueError, match=why):
+            commands_rows(value, 2, 0)
+    p = Player(2, 0, "hold")
+    assert p.next_row() == ([0.0, 0.0], False)
+    p.load(Array(np.array([[0.1, 0.2], [0.3, 0.4]]), kind="command_sequence"))
+    assert p.next_row() == ([0.1, 0.2], False) and p.next_row() == ([0.3, 0.4], True)
+    assert p.next_row() == ([0.3, 0.4], False)  # hold
+    with pytest.raises(ValueError):
+        p.load(Array(np.array([[np.nan, 0.0]]), kind="command_sequence"))
+    assert p.next_row() == ([0.3, 0.4], False)  # a refused message changes nothing
+    z = Player(2, 0, "zero")
+    z.load(Array(np.array([[0.1, 0.2]]), kind="command_chunk"))
+    assert z.next_row() == ([0.1, 0.2], False) and z.next_row() == ([0.0, 0.0], False)
+    assert log_path("logs/{run_id}-{node}.log", "r1", "motors") == "logs/r1-motors.log"
+    assert log_path("", "r1", "motors") is None
+    with pytest.raises(ValueError, match="only {run_id} and {node}"):
+        log_path("logs/{date}.log", "r1", "motors")
