@@ -15,6 +15,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from swim_flow.errors import UserError, error_line
+
 TASKS = ("packing", "reaching", "grasping")
 SPLITS = ("train", "test")
 
@@ -58,9 +60,21 @@ def register(subparsers: Any) -> None:
     c.set_defaults(func=_contact_sheet)
 
 
-def _error(message: str) -> int:
-    print(f"error: {message}", file=sys.stderr)
+def _error(command: str, message: str) -> int:
+    """Same line as ``swim_flow.cli`` prints for a user error (kept here: the handler's callers
+    that bypass ``swim-flow`` get it too)."""
+    print(error_line(f"swim-flow world {command}", message), file=sys.stderr)
     return 2
+
+
+def _check_index(task: str, split: str, index: int, option: str = "--index") -> None:
+    """Refuse a condition index outside the split (the paper's condition counts)."""
+    from spirob.sampling import default_count
+
+    n = default_count(task, split)
+    if not 0 <= index < n:
+        value = index if option == "--index" else index + 1
+        raise UserError(f"{option} {value}: the {task} {split} split has {n} conditions (indices 0 to {n - 1})")
 
 
 def _load_spec(args: argparse.Namespace):
@@ -69,6 +83,7 @@ def _load_spec(args: argparse.Namespace):
 
     if args.spec:
         return SceneSpec.load(args.spec)
+    _check_index(args.task, args.split, args.index)
     return get_condition(args.task, args.split, args.index, seed=args.seed)
 
 
@@ -84,12 +99,10 @@ def _save_png(image, path: str | Path) -> Path:
 def _render(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from spirob.scene import SceneSpecError
-
     try:
         spec = _load_spec(args)
-    except (SceneSpecError, ValueError) as exc:
-        return _error(str(exc))
+    except (UserError, ValueError) as exc:  # a bad spec file (SceneSpecError), index or option
+        return _error("render", str(exc))
     from spirob.env import SpiRobEnv
 
     try:
@@ -105,7 +118,7 @@ def _render(args: argparse.Namespace) -> int:
         out = _save_png(image, args.out)
         env.close()
     except (ValueError, RuntimeError) as exc:
-        return _error(str(exc))
+        return _error("render", str(exc))
     print(f"{spec.condition_id or Path(args.spec).name}: {spec.instruction!r} -> {out}")
     return 0
 
@@ -116,7 +129,7 @@ def _sample(args: argparse.Namespace) -> int:
     try:
         specs = sample_conditions(args.task, args.split, n=args.n, seed=args.seed, phrasing=args.phrasing)
     except (ValueError, RuntimeError) as exc:
-        return _error(str(exc))
+        return _error("sample", str(exc))
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
@@ -150,7 +163,9 @@ def _contact_sheet(args: argparse.Namespace) -> int:
     from spirob.sampling import get_condition
 
     if args.per_task < 1:
-        return _error("--per-task: must be at least 1")
+        return _error("contact-sheet", "--per-task: must be at least 1")
+    for task in TASKS:  # scenes 0 .. per_task-1 of each task must exist in the split
+        _check_index(task, args.split, args.per_task - 1, "--per-task")
     env = SpiRobEnv(render=True, image_size=args.size)
     n = args.per_task
     fig, axes = plt.subplots(len(TASKS), n, figsize=(2.6 * n, 2.9 * len(TASKS)), squeeze=False)

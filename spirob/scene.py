@@ -21,16 +21,20 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 import yaml
 
+from swim_flow import safe_yaml
+from swim_flow.errors import UserError
+
 SPEC_VERSION = 1
 
 
-class SceneSpecError(ValueError):
+class SceneSpecError(UserError, ValueError):
     """An invalid scene spec; ``field`` names the offending key path (e.g. ``objects[1].colour``)."""
 
-    def __init__(self, problems: list[tuple[str, str]]):
+    def __init__(self, problems: list[tuple[str, str]], title: str = "invalid scene spec"):
         self.problems = problems
         lines = [f"{path}: {message}" for path, message in problems]
-        super().__init__("invalid scene spec:\n  " + "\n  ".join(lines))
+        sep = " " if len(lines) == 1 else "\n  "  # one problem, one line
+        super().__init__(f"{title}:{sep}" + sep.join(lines))
 
     @property
     def field(self) -> str:
@@ -241,10 +245,11 @@ class SceneSpec:
     def load(cls, path: str | Path) -> "SceneSpec":
         """Read a spec from a .yaml/.yml/.json file; errors name the file and the field."""
         path = Path(path)
-        try:
-            data = yaml.safe_load(path.read_text())
-        except (OSError, yaml.YAMLError) as exc:
-            raise SceneSpecError([(str(path), f"cannot read scene spec: {exc}")]) from exc
+        try:  # UTF-8 text, valid YAML (JSON is YAML), no alias bomb
+            data = safe_yaml.load(path)
+        except safe_yaml.UserFileError as exc:
+            where = f"{exc.file}:{exc.line}" if exc.line else exc.file
+            raise SceneSpecError([(where, exc.detail)], title="cannot read scene spec") from None
         try:
             return cls.from_dict(data)
         except SceneSpecError as exc:

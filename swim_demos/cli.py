@@ -6,6 +6,8 @@ import argparse
 import sys
 from typing import Any
 
+from swim_flow.errors import UserError
+
 TASKS = ("packing", "reaching", "grasping")
 
 
@@ -59,8 +61,7 @@ def _generate(args: argparse.Namespace) -> int:
     try:
         run = generate(cfg)
     except (ValueError, LookupError, RuntimeError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+        raise UserError(str(exc)) from exc
     print(format_summary(run, Path(args.out)))
     return 0
 
@@ -73,8 +74,7 @@ def _stats(args: argparse.Namespace) -> int:
         fmt.check_manifest(__import__("pathlib").Path(args.dir))
         stats = stats_from_disk(args.dir)
     except (fmt.DatasetFormatError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+        raise UserError(str(exc)) from exc
     path = write_stats(args.dir, stats)
     print(format_stats(stats))
     print(f"wrote {path}")
@@ -89,17 +89,18 @@ def _report(args: argparse.Namespace) -> int:
         make_report(args.dir, out=args.out, test_conditions=args.test_conditions, seed=args.seed,
                     workers=args.workers)
     except (fmt.DatasetFormatError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+        raise UserError(str(exc)) from exc
     return 0
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Standalone entry (``python -m swim_demos.cli demos ...``) for use without swim_flow."""
+    """Standalone entry (``python -m swim_demos.cli demos ...``) without the other plugins; errors
+    are reported as by ``swim-flow``."""
+    from swim_flow.cli import run_command
+
     parser = argparse.ArgumentParser(prog="swim-flow")
     register(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(argv)
-    return int(args.func(args) or 0)
+    return run_command(parser, parser.parse_args(argv))
 
 
 if __name__ == "__main__":

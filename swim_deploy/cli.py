@@ -36,14 +36,17 @@ def _positive(text: str) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    import sys
     from pathlib import Path
 
-    from .evaluate import evaluate_policy
+    from swim_flow.errors import UserError
 
     if not Path(args.policy).is_dir():
-        print(f"swim-flow eval: --policy {args.policy}: no such checkpoint directory", file=sys.stderr)
-        return 2
+        raise UserError(f"--policy {args.policy}: no such checkpoint directory")
+    from swim_vla.checkpoint import read_checkpoint
+
+    read_checkpoint(args.policy)  # a directory that is not a checkpoint: CheckpointError, a UserError
+    from .evaluate import evaluate_policy
+
     scores = evaluate_policy(args.policy, args.out, args.task, args.split, args.conditions,
                              args.execute, args.max_steps, args.seed, progress=not args.no_progress,
                              phrasing=args.phrasing)

@@ -22,6 +22,9 @@ from typing import Any, Optional
 import torch
 from safetensors.torch import load_file, save_file
 
+from swim_flow import safe_yaml
+from swim_flow.errors import UserError
+
 from .configuration_swim_vla import SwimVLAConfig
 from .normalization import Normalizer
 
@@ -32,7 +35,7 @@ WEIGHTS, CONFIG, META = "model.safetensors", "config.json", "meta.json"
 OPTIM_T, OPTIM_J = "optimizer.safetensors", "optimizer.json"
 
 
-class CheckpointError(RuntimeError):
+class CheckpointError(UserError, RuntimeError):
     """The directory is not a valid SWIM-VLA checkpoint of the expected kind/version/shapes."""
 
 
@@ -99,13 +102,14 @@ def read_checkpoint(ckpt_dir: str | Path, kinds: tuple[str, ...] = KINDS
                     ) -> tuple[SwimVLAConfig, dict[str, Any], dict[str, torch.Tensor]]:
     """Read and validate (config, meta, tensors); raises CheckpointError naming the problem."""
     d = Path(ckpt_dir)
+    if not d.is_dir():
+        raise CheckpointError(f"{d}: no such checkpoint directory")
     for f in (WEIGHTS, CONFIG, META):
         if not (d / f).is_file():
             raise CheckpointError(f"{d}: not a SWIM-VLA checkpoint (missing {f})")
-    try:
-        meta = json.loads((d / META).read_text())
-    except json.JSONDecodeError as e:
-        raise CheckpointError(f"{d / META}: invalid JSON: {e}") from None
+    meta = _read_json(d / META)
+    if not isinstance(meta, dict):
+        raise CheckpointError(f"{d / META}: expected a JSON object")
     if meta.get("format") != FORMAT:
         raise CheckpointError(f"{d}: format is {meta.get('format')!r}, expected {FORMAT!r}")
     if meta.get("format_version") != FORMAT_VERSION:
@@ -113,10 +117,13 @@ def read_checkpoint(ckpt_dir: str | Path, kinds: tuple[str, ...] = KINDS
     if meta.get("kind") not in kinds:
         raise CheckpointError(f"{d}: checkpoint kind {meta.get('kind')!r}, expected one of {kinds}")
     try:
-        cfg = SwimVLAConfig.from_json((d / CONFIG).read_text())
-    except Exception as e:  # ConfigError or JSON error
+        cfg = SwimVLAConfig.from_dict(_read_json(d / CONFIG))
+    except (ValueError, TypeError) as e:  # ConfigError (a ValueError), or not a mapping
         raise CheckpointError(f"{d / CONFIG}: {e}") from None
-    tensors = load_file(str(d / WEIGHTS))
+    try:
+        tensors = load_file(str(d / WEIGHTS))
+    except Exception as e:  # safetensors raises its own error type for a corrupt or truncated file
+        raise CheckpointError(f"{d / WEIGHTS}: cannot read the weights ({type(e).__name__}: {e})") from None
     shapes = meta.get("shapes", {})
     if set(shapes) != set(tensors):
         missing = sorted(set(shapes) ^ set(tensors))[:3]
@@ -127,6 +134,14 @@ def read_checkpoint(ckpt_dir: str | Path, kinds: tuple[str, ...] = KINDS
         if v.is_floating_point() and not bool(torch.isfinite(v).all()):
             raise CheckpointError(f"{d}: tensor {k} contains NaN/Inf")
     return cfg, meta, tensors
+
+
+def _read_json(path: Path) -> Any:
+    """A checkpoint's JSON file (UTF-8, valid JSON) or CheckpointError naming it."""
+    try:
+        return safe_yaml.load_json(path)
+    except safe_yaml.UserFileError as e:
+        raise CheckpointError(str(e)) from None
 
 
 def load_model(ckpt_dir: str | Path, kinds: tuple[str, ...] = KINDS):
@@ -168,7 +183,7 @@ def load_optimizer(ckpt_dir: str | Path, opt: torch.optim.Optimizer) -> None:
     if not (d / OPTIM_T).is_file():
         raise CheckpointError(f"{d}: no optimizer state (not a training checkpoint)")
     tensors = load_file(str(d / OPTIM_T))
-    oj = json.loads((d / OPTIM_J).read_text())
+    oj = _read_json(d / OPTIM_J)
     state: dict[int, dict[str, Any]] = {}
     for key, v in tensors.items():
         if key.startswith("state."):

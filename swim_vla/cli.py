@@ -17,13 +17,26 @@ def register(subparsers: "argparse._SubParsersAction") -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
+    """Errors the user can fix are raised as UserErrors; ``swim-flow`` prints them in one line."""
+    from pathlib import Path
+
+    from swim_flow.errors import UserError
+
     from .configuration_swim_vla import SwimVLAConfig
+
+    cfg = SwimVLAConfig.from_yaml(args.config)  # ConfigError is a UserError
+    if args.steps is not None and args.steps <= 0:
+        raise UserError(f"--steps {args.steps}: must be a positive integer")
+    if not Path(args.data).is_dir():
+        raise UserError(f"--data {args.data}: no such dataset directory")
+    from swim_demos.format import DatasetFormatError
+
     from .train import train
 
-    cfg = SwimVLAConfig.from_yaml(args.config)
-    if args.steps is not None and args.steps <= 0:
-        raise SystemExit("--steps must be a positive integer")
-    res = train(cfg, args.out, data_dir=args.data, steps=args.steps, resume=args.resume, device=args.device)
+    try:
+        res = train(cfg, args.out, data_dir=args.data, steps=args.steps, resume=args.resume, device=args.device)
+    except DatasetFormatError as exc:
+        raise UserError(f"--data: {exc}") from exc
     if "policy" in res:
         m = res["metrics"]
         print(f"done: {res['steps']} steps, loss {m.get('loss', float('nan')):.4f}; policy at {res['policy']}; "

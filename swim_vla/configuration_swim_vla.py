@@ -25,10 +25,13 @@ from typing import Any, Literal, Optional
 
 import yaml
 
+from swim_flow import safe_yaml
+from swim_flow.errors import UserError
+
 CONFIG_VERSION = 1
 
 
-class ConfigError(ValueError):
+class ConfigError(UserError, ValueError):
     """A configuration value is missing, unknown or out of range; the message names the key."""
 
 
@@ -235,12 +238,12 @@ class SwimVLAConfig:
     @classmethod
     def from_yaml(cls, path: str | Path) -> "SwimVLAConfig":
         path = Path(path)
-        try:
-            data = yaml.safe_load(path.read_text()) or {}
-        except FileNotFoundError:
-            raise ConfigError(f"config file not found: {path}") from None
-        except yaml.YAMLError as e:
-            raise ConfigError(f"{path}: invalid YAML: {e}") from None
+        if not path.is_file():
+            raise ConfigError(f"config file not found: {path}" if not path.exists() else f"{path}: not a file")
+        try:  # UTF-8 text, valid YAML, no alias bomb
+            data = safe_yaml.load(path) or {}
+        except safe_yaml.UserFileError as e:
+            raise ConfigError(str(e)) from None
         if not isinstance(data, dict):
             raise ConfigError(f"{path}: top level must be a mapping")
         try:
