@@ -18,7 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from swim_flow import NodeSpec, Port, param
-from swim_flow.messages import Array, Image, Points2D, Record
+from swim_flow.messages import Array, Image, Points2D, Record, Text
 
 
 @dataclass
@@ -47,8 +47,9 @@ SPEC = NodeSpec(
         "reply": Port("answer to a request", (Record,)),
         "chunk": Port("live command chunk (H x 2, N m)", (Array,)),
         "view": Port("the frame as the policy saw it", (Image,)),
-        "anchors": Port("VSP anchors over that view (normalised)", (Points2D,)),
+        "anchors": Port("VSP anchors over that view (pixels of the view)", (Points2D,)),
         "latency": Port("compute, extra, total, image age [ms]", (Array,)),
+        "ready": Port("the checkpoint is loaded (planners wait for it before timing themselves)", (Text,)),
     },
 )
 
@@ -71,11 +72,13 @@ def run(node, params: Params) -> None:
     server = PolicyServer(params.checkpoint, params.extra_latency_ms, params.seed, prepare, params.threads)
     node.logger.info("loaded %s (%s), extra latency %.0f ms", params.checkpoint, server.policy.meta.get("method"),
                      params.extra_latency_ms)
+    node.send_output("ready", Text(f"loaded {params.checkpoint}"))
 
     def publish(ans, stamp_ns: int | None) -> None:
         node.send_output("view", Image(np.ascontiguousarray(ans.view)))
-        if ans.anchors is not None:
-            node.send_output("anchors", Points2D(ans.anchors, frame="normalised", labels=ANCHOR_LABELS))
+        if ans.anchors is not None:  # in the view's pixels, so a viewer draws them over the view
+            h, w = ans.view.shape[:2]
+            node.send_output("anchors", Points2D(np.asarray(ans.anchors) * [w, h], frame="pixels", labels=ANCHOR_LABELS))
         age = (time.time_ns() - stamp_ns) / 1e6 - ans.total_ms if stamp_ns else float("nan")
         node.send_output("latency", Array(np.array([ans.compute_ms, ans.extra_ms, ans.total_ms, age]),
                                           names=["compute", "extra", "total", "image_age"], units="ms"))

@@ -31,11 +31,12 @@ SPEC = NodeSpec(
     inputs={
         "scene": Port("estimated scene (SceneSpec record)", (Record,)),
         "reply": Port("policy node's answers", (Record,)),
+        "policy_ready": Port("the policy node has loaded its checkpoint (planning is timed from then)"),
     },
     outputs={
         "request": Port("queries to the policy node", (Record,)),
         "frame": Port("rendered virtual scene after each command", (Image,)),
-        "anchors": Port("VSP anchors predicted on the queried frame (normalised)", (Points2D,)),
+        "anchors": Port("VSP anchors predicted on the queried frame (its pixels)", (Points2D,)),
         "executed": Port("each command executed in the virtual world", (Array,)),
         "sequence": Port("the complete command sequence U (T x 2, N m)", (Array,)),
         "plan": Port("what planning did: steps, queries, time, virtual verdict", (Record,)),
@@ -90,19 +91,25 @@ def run(node, params: Params) -> None:
     from swim_deploy.virtual_rollout import virtual_rollout
 
     spec = None
+    waits_for_policy = "policy_ready" in node.stats_in
+    policy_ready = not waits_for_policy
     for event in node:
         if event.type == "INPUT" and event.id == "scene":
             spec = SceneSpec.from_dict(event.value.data)  # raises SceneSpecError naming the key
+        elif event.type == "INPUT" and event.id == "policy_ready":
+            policy_ready = True
+        if spec is not None and policy_ready:
             break
-    if spec is None:
-        node.logger.info("stopped before a scene arrived")
+    if spec is None or not policy_ready:
+        node.logger.info("stopped before a scene and a ready policy were there")
         return
     env = SpiRobEnv(render=True)
     step = [0]
 
     def on_query(obs, ans) -> None:
-        if ans.anchors is not None:
-            node.send_output("anchors", Points2D(np.asarray(ans.anchors), frame="normalised",
+        if ans.anchors is not None:  # in pixels of the frame the policy saw, to draw them over it
+            h, w = obs.image.shape[:2]
+            node.send_output("anchors", Points2D(np.asarray(ans.anchors) * [w, h], frame="pixels",
                                                  labels=["1/4", "1/2", "3/4", "tip"]), sim_time=obs.time)
 
     def on_step(obs, command) -> None:

@@ -39,3 +39,23 @@ def has_blueprint(path: str | Path) -> bool:
     from rerun.chunk import RrdReader
 
     return bool(RrdReader(path).blueprints())
+
+
+def rows(path: str | Path, entity: str, component: str, timeline: str = "wall_time") -> list[tuple[int, object]]:
+    """``(time, value)`` of every row of ``component`` (e.g. ``"Scalars:scalars"``,
+    ``"TextDocument:text"``, ``"Points2D:positions"``) logged at ``entity`` (``node/output``),
+    ordered by ``timeline`` (wall_time in ns since the epoch, seq as integers)."""
+    from rerun.chunk import RrdReader
+
+    want = "/" + entity.strip("/")
+    out: list[tuple[int, object]] = []
+    for chunk in RrdReader(path).stream():
+        if chunk.is_static or chunk.entity_path != want or timeline not in chunk.timeline_names:
+            continue
+        rb = chunk.to_record_batch()
+        if component not in rb.schema.names:
+            continue
+        times = rb.column(timeline).cast("int64").to_pylist()
+        values = rb.column(component).to_pylist()
+        out += [(t, v) for t, v in zip(times, values) if v is not None]
+    return sorted(out, key=lambda tv: tv[0])

@@ -24,7 +24,7 @@ nodes:
   - id: virtual_world
     node: virtual_world
     params: {execute: 8, max_steps: 100}
-    inputs: {scene: segmenter/scene, reply: policy/reply}
+    inputs: {scene: segmenter/scene, reply: policy/reply, policy_ready: policy/ready}
   - id: policy
     node: policy
     params: {checkpoint: checkpoints/swim_vla, extra_latency_ms: 0, threads: 1}

@@ -1,0 +1,80 @@
+"""Rerun blueprints of the two deployments and of their comparison: a layout readable at a glance.
+
+SWIM: what the camera saw and what the segmenter made of it, the virtual world with the VSP
+anchors over the frames they were predicted from, the plan, then the open-loop commands, the
+tendon lengths and the referee. Direct: the live camera, the policy's rectified view with its
+anchors, its latency, the commands and the referee. Entities follow the dataflows' node ids
+(``/<node>/<output>``); ``/referee`` is added by the trials harness after a run.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+def _series(rrb, origin: str, name: str):
+    return rrb.TimeSeriesView(origin=origin, name=name)
+
+
+def swim_views(rrb, prefix: str = "") -> list[Any]:
+    p = prefix
+    return [
+        rrb.Vertical(
+            rrb.Spatial2DView(origin=f"{p}/segmenter", name="first frame: segmentation",
+                              contents=[f"{p}/segmenter/mask", f"{p}/segmenter/centroids"]),
+            rrb.Spatial2DView(origin=f"{p}/virtual_world", name="virtual world + VSP anchors",
+                              contents=[f"{p}/virtual_world/frame", f"{p}/virtual_world/anchors"]),
+        ),
+        rrb.Vertical(
+            rrb.Spatial2DView(origin=f"{p}/camera/frame", name="camera (robot executing U)"),
+            rrb.Spatial2DView(origin=f"{p}/referee", name="true body shape (referee)",
+                              contents=[f"{p}/referee/backbone"]),
+        ),
+        rrb.Vertical(
+            _series(rrb, f"{p}/motors/executed", "torque sent [N m]"),
+            _series(rrb, f"{p}/virtual_world/executed", "U in the virtual world [N m]"),
+            _series(rrb, f"{p}/motors/tendons", "tendon lengths [m]"),
+            rrb.Horizontal(rrb.TextDocumentView(origin=f"{p}/virtual_world/plan", name="plan"),
+                           rrb.TextDocumentView(origin=f"{p}/referee/verdict", name="referee")),
+        ),
+    ]
+
+
+def direct_views(rrb, prefix: str = "") -> list[Any]:
+    p = prefix
+    return [
+        rrb.Vertical(
+            rrb.Spatial2DView(origin=f"{p}/camera/frame", name="camera"),
+            rrb.Spatial2DView(origin=f"{p}/policy", name="policy view + VSP anchors",
+                              contents=[f"{p}/policy/view", f"{p}/policy/anchors"]),
+        ),
+        rrb.Vertical(
+            rrb.Spatial2DView(origin=f"{p}/referee", name="true body shape (referee)",
+                              contents=[f"{p}/referee/backbone"]),
+            _series(rrb, f"{p}/policy/latency", "policy latency [ms]"),
+        ),
+        rrb.Vertical(
+            _series(rrb, f"{p}/motors/executed", "torque sent [N m]"),
+            _series(rrb, f"{p}/motors/tendons", "tendon lengths [m]"),
+            rrb.TextDocumentView(origin=f"{p}/referee/verdict", name="referee"),
+        ),
+    ]
+
+
+def deployment_blueprint(kind: str):
+    """The blueprint of one deployment's recording (``kind``: swim | direct)."""
+    import rerun.blueprint as rrb
+
+    views = swim_views(rrb) if kind == "swim" else direct_views(rrb)
+    return rrb.Blueprint(rrb.Horizontal(*views), rrb.TimePanel(state="collapsed"), collapse_panels=True)
+
+
+def comparison_blueprint(kinds: dict[str, str]):
+    """Two runs side by side (``prefix -> kind``), each in its own column group."""
+    import rerun.blueprint as rrb
+
+    cols = []
+    for prefix, kind in kinds.items():
+        views = swim_views(rrb, "/" + prefix) if kind == "swim" else direct_views(rrb, "/" + prefix)
+        cols.append(rrb.Vertical(rrb.Horizontal(*views), name=prefix))
+    return rrb.Blueprint(rrb.Horizontal(*cols), collapse_panels=True)
