@@ -108,7 +108,7 @@ class TwinRig:
         finally:
             self.plant.stop()
             if self._cam_thread is not None:
-                self._cam_thread.join(timeout=2.0)
+                self._cam_thread.join(timeout=10.0)  # it closes its own GL context
             self.stream.close()
             self.experimenter.close()
 
@@ -175,6 +175,14 @@ class TwinRig:
             self.camera_error = exc
 
     def _camera_frames(self) -> None:
+        cam: list[TwinCamera] = []  # the GL context belongs to this thread: always closed here
+        try:
+            self._render_loop(cam)
+        finally:
+            for c in cam:
+                c.close()
+
+    def _render_loop(self, holder: list[TwinCamera]) -> None:
         period = 1.0 / self.cam_spec.fps
         cam: TwinCamera | None = None
         data: mujoco.MjData | None = None
@@ -187,7 +195,9 @@ class TwinRig:
                     model, version = self.plant.model, self._model_version
                 if cam is not None:
                     cam.close()
+                    holder.clear()
                 cam = TwinCamera(model, self.cam_spec, seed=self.seed)
+                holder.append(cam)
                 data = mujoco.MjData(model)
             t0 = time.perf_counter()
             self.plant.copy_state(data)
@@ -203,5 +213,3 @@ class TwinRig:
             else:
                 self.camera_stats.late += 1
                 nxt = time.monotonic()
-        if cam is not None:
-            cam.close()

@@ -1,0 +1,204 @@
+"""The two deployments end to end, as a user runs them: real dataflow runs against the twin.
+
+A tiny, briefly trained checkpoint stands in for the shipped one (what is tested is the
+deployment, not the policy's skill). The twin runs in this process, as the trials harness runs
+it, so the test can watch its motor controllers the way a person watches the robot; the
+dataflows are the shipped ones, configured for the trial by ``swim_deploy.trials.trial_flow``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from spirob.sampling import get_condition
+from swim_deploy.trials import trial_flow
+from swim_flow.rrd import rows, topic_counts
+from swim_flow.transport import free_port
+from swim_hardware.can_zenoh import ZenohCanBus
+from swim_hardware.odrive.protocol import AxisState
+from swim_twin.config import load
+from swim_twin.rig import TwinRig
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "policy"))
+from policy_helpers import tiny_config  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
+SWIM_FLOW = Path(sys.executable).with_name("swim-flow")
+pytestmark = [pytest.mark.timeout(240)]
+CONDITION = 58  # grasp green hexagonal prism
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory) -> Path:
+    from swim_demos.generate import GenerateConfig, generate
+    from swim_vla.train import train
+
+    root = tmp_path_factory.mktemp("deploy")
+    generate(GenerateConfig(out=str(root / "demos"), tasks=("packing",), conditions=1, workers=1,
+                            n_per_condition=2, progress=False))
+    res = train(tiny_config("swim_vla", **{"train.batch_size": 4}), root / "run", data_dir=root / "demos",
+                steps=3, progress=False)
+    return Path(res["policy"]).with_name("policy_diagnostics")
+
+
+@pytest.fixture
+def rig():
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    bus = ZenohCanBus(channel="twin", endpoint=endpoint, listen=True)
+    r = TwinRig(load(), bus, fps=15)
+    r.start(get_condition("grasping", "test", CONDITION), placement_seed=CONDITION)
+    r.urls = {"camera": r.camera_url, "can": endpoint}
+    yield r
+    r.close()
+    bus.shutdown()
+
+
+def _flow(tmp_path: Path, name: str, rig, checkpoint: Path, **params) -> Path:
+    flow = yaml.safe_load((ROOT / "dataflows" / f"{name}.yaml").read_text())
+    spec = get_condition("grasping", "test", CONDITION)
+    tflow = trial_flow(flow, spec, rig.urls, None)
+    for node in tflow["nodes"]:
+        node["params"].update(params.get(node["id"], {}))
+        if node["node"] == "policy":
+            node["params"]["checkpoint"] = str(checkpoint)
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(tflow, sort_keys=False))
+    return path
+
+
+class Run:
+    def __init__(self, flow: Path, tmp_path: Path) -> None:
+        self.rrd, self.summary = tmp_path / "run.rrd", tmp_path / "summary.json"
+        self.run_id = f"t-{os.getpid()}-{time.monotonic_ns() % 10**8}"
+        self.proc = subprocess.Popen([str(SWIM_FLOW), "run", str(flow), "--record", str(self.rrd), "--summary",
+                                      str(self.summary), "--run-id", self.run_id], cwd=ROOT, stdout=subprocess.PIPE,
+                                     stderr=subprocess.STDOUT, text=True)
+        self.lines: list[str] = []
+        self._t = threading.Thread(target=lambda: self.lines.extend(iter(self.proc.stdout.readline, "")), daemon=True)
+        self._t.start()
+
+    def wait(self, timeout: float = 120) -> int:
+        try:
+            return self.proc.wait(timeout)
+        finally:
+            self.proc.kill()
+            self._t.join(5)
+
+    @property
+    def text(self) -> str:
+        return "".join(self.lines)
+
+    def pid_of(self, node_id: str) -> int | None:
+        for d in os.listdir("/proc"):
+            if d.isdigit():
+                try:
+                    env = open(f"/proc/{d}/environ", "rb").read()
+                except OSError:
+                    continue
+                if self.run_id.encode() in env and f'"node_id": "{node_id}"'.encode() in env:
+                    return int(d)
+        return None
+
+
+def wait_until(pred, timeout: float, step: float = 0.005) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(step)
+    return pred()
+
+
+def _idle(rig) -> bool:
+    return all(rig.device.status(n).state is AxisState.IDLE and rig.device.status(n).torque == 0.0 for n in (0, 1))
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_swim_plans_virtually_then_plays_the_whole_sequence_open_loop(rig, checkpoint, tmp_path):
+    run = Run(_flow(tmp_path, "swim", rig, checkpoint, virtual_world={"max_steps": 16}), tmp_path)
+    rc = run.wait()
+    assert rc == 0, run.text
+    counts = topic_counts(run.rrd)
+    assert counts["segmenter/scene"] == 1 and counts["virtual_world/sequence"] == 1
+    scene = json.loads(rows(run.rrd, "segmenter/scene", "TextDocument:text")[0][1][0])
+    assert scene["objects"][[o["role"] for o in scene["objects"]].index("target")]["shape"] == "hexagonal_prism"
+    U = [v for _, v in rows(run.rrd, "virtual_world/executed", "Scalars:scalars")]
+    sent = [v for _, v in rows(run.rrd, "motors/executed", "Scalars:scalars")]
+    assert len(U) == 16
+    # open loop: the motors sent exactly U, in order, once each (then held its last command)
+    first = next(i for i, v in enumerate(sent) if np.allclose(v, U[0], atol=1e-6))
+    assert np.allclose(sent[first:first + 16], U, atol=1e-6)
+    assert counts.get("policy/chunk", 0) == 0 and counts["policy/reply"] == counts["virtual_world/request"] == 2
+    assert counts["virtual_world/anchors"] == 2  # VSP anchors over the queried frames
+    plan = json.loads(rows(run.rrd, "virtual_world/plan", "TextDocument:text")[0][1][0])
+    assert plan["steps"] == 16 and plan["planning_s"] > 0
+    assert _idle(rig)
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_direct_plays_8_of_each_15_and_requeries_on_the_newest_frame(rig, checkpoint, tmp_path):
+    run = Run(_flow(tmp_path, "direct", rig, checkpoint, policy={"max_queries": 3}), tmp_path)
+    rc = run.wait()
+    assert rc == 0, run.text
+    counts = topic_counts(run.rrd)
+    assert counts["policy/chunk"] == 3 and counts["motors/played"] == 3
+    lat = [v for _, v in rows(run.rrd, "policy/latency", "Scalars:scalars")]
+    assert len(lat) == 3 and all(v[0] > 0 and v[3] >= 0 for v in lat)  # compute ms, image age ms
+    view = counts["policy/view"]
+    assert view == 3
+    assert _idle(rig)
+
+
+@pytest.mark.slow
+def test_a_target_that_is_not_there_is_refused_before_any_motion(rig, checkpoint, tmp_path):
+    run = Run(_flow(tmp_path, "swim", rig, checkpoint, segmenter={"instruction": "grasp the red cylinder"}), tmp_path)
+    rc = run.wait()
+    assert rc == 1
+    assert "no red cylinder" in run.text, run.text
+    sent = [v for _, v in rows(run.rrd, "motors/executed", "Scalars:scalars")] if run.rrd.exists() else []
+    assert all(np.allclose(v, 0.0) for v in sent)
+    assert _idle(rig)
+
+
+@pytest.mark.slow
+def test_a_policy_that_dies_mid_run_leaves_zero_torque_within_0_3_s(rig, checkpoint, tmp_path):
+    run = Run(_flow(tmp_path, "direct", rig, checkpoint, policy={"max_queries": 100}), tmp_path)
+    try:
+        assert wait_until(lambda: rig.device.status(0).state is AxisState.CLOSED_LOOP_CONTROL
+                          and run.pid_of("policy") is not None and "loaded" in run.text, 60), run.text
+        time.sleep(1.0)
+        os.kill(run.pid_of("policy"), signal.SIGKILL)
+        killed = time.monotonic()
+        assert wait_until(lambda: _idle(rig), 2.0)
+        zero_after = time.monotonic() - killed
+    finally:
+        rc = run.wait()
+    assert rc == 1 and "node 'policy'" in run.text, run.text
+    assert zero_after <= 0.3, zero_after
+
+
+@pytest.mark.slow
+def test_a_stalled_camera_stops_the_run_safely(rig, checkpoint, tmp_path):
+    run = Run(_flow(tmp_path, "direct", rig, checkpoint, policy={"max_queries": 100}), tmp_path)
+    try:
+        assert wait_until(lambda: rig.device.status(0).state is AxisState.CLOSED_LOOP_CONTROL
+                          and "loaded" in run.text, 60), run.text
+        time.sleep(0.5)
+        rig.stream.close()  # the camera cable is pulled
+        assert wait_until(lambda: _idle(rig), 5.0)
+    finally:
+        rc = run.wait()
+    assert rc == 1 and "camera" in run.text and ("lost" in run.text or "stalled" in run.text), run.text
