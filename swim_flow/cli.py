@@ -66,6 +66,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                                    f"(nodes: {', '.join(n.id for n in df.nodes)})")
     df.zenoh.listen += args.listen
     df.zenoh.connect += args.connect
+    if args.node_listen:
+        df.zenoh.node_listen = list(args.node_listen)
     opts = RunOptions(stop_after=args.stop_after, record=args.record, no_record=args.no_record,
                       quiet=args.quiet, only=only, run_id=args.run_id, summary=args.summary)
     try:
@@ -198,6 +200,9 @@ def build_parser() -> tuple[argparse.ArgumentParser, list[tuple[str, str]]]:
                    help="extra Zenoh endpoint the launcher listens on (e.g. tcp/0.0.0.0:7447); repeatable")
     p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                    help="Zenoh endpoint all processes connect to (router or another host); repeatable")
+    p.add_argument("--node-listen", action="append", default=[], metavar="ENDPOINT",
+                   help="endpoint each node listens on instead of the dataflow's zenoh.node_listen "
+                        "(tcp/0.0.0.0:0 for nodes other hosts must reach); repeatable")
     _add_set(p)
     p.set_defaults(func=cmd_run)
 
