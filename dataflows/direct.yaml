@@ -39,3 +39,5 @@ nodes:
     finishes_run: true
 stop:
   ready_timeout_s: 60
+recording:
+  jpeg_quality: 80             # camera frames as JPEG in the recording (~20x smaller than raw)

@@ -113,7 +113,7 @@ def trial_flow(flow: dict, spec, rig_urls: dict, extra_latency_ms: float | None)
                 p["extra_latency_ms"] = float(extra_latency_ms)
         out["nodes"].append(node)
     out["name"] = f"{flow['name']}-trial"
-    out["recording"] = {"enabled": True}
+    out["recording"] = {**(flow.get("recording") or {}), "enabled": True}
     return out
 
 

@@ -57,6 +57,8 @@ DATAFLOW_SCHEMA: dict[str, Any] = {
                 "enabled": {"type": "boolean"},
                 "path": {"type": "string", "description": "Output .rrd (default <dir>/<name>-<timestamp>.rrd)."},
                 "dir": {"type": "string"},
+                "jpeg_quality": {"type": "integer", "minimum": 0, "maximum": 100,
+                                 "description": "Record RGB images as JPEG of this quality (0 = raw pixels, the default)."},
             },
         },
         "stop": {
@@ -182,6 +184,7 @@ class ZenohSettings:
 @dataclass
 class RecordingSettings:
     enabled: bool = True
+    jpeg_quality: int = 0
     path: str | None = None
     dir: str = "recordings"
 

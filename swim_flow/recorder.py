@@ -49,6 +49,7 @@ class Recorder:
             if len(t["types"]) == 1:
                 self.kinds[name] = VIEW_OF_TYPE[t["types"][0]]
         self.counts = {name: 0 for name in self.topics}
+        self.jpeg_quality = int(cfg.get("jpeg_quality") or 0)
         self.rejected = 0
         self.unrecorded = 0  # received, but still queued when the drain cap ran out
         self._backlog_warned = BACKLOG_WARN // 2  # warn at BACKLOG_WARN queued, then at each doubling
@@ -109,7 +110,10 @@ class Recorder:
             self.kinds[name] = kind
             rec.send_blueprint(self.blueprint())
         if isinstance(body, M.Image):
-            rec.log(path, rr.Image(body.data, color_model="BGR" if body.encoding.startswith("bgr") else None))
+            img = rr.Image(body.data, color_model="BGR" if body.encoding.startswith("bgr") else None)
+            if self.jpeg_quality and body.data.ndim == 3 and body.data.shape[2] == 3:
+                img = img.compress(jpeg_quality=self.jpeg_quality)  # ~20x smaller camera streams
+            rec.log(path, img)
         elif isinstance(body, M.Points2D):
             rec.log(path, rr.Points2D(body.points, labels=body.labels))
         elif isinstance(body, M.Array):
