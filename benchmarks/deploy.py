@@ -31,7 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from spirob.sampling import default_count, get_condition  # noqa: E402
-from spirob.scene import SHAPE_NAMES, Role, SceneSpec, Shape, Task  # noqa: E402
+from spirob.scene import SHAPE_NAMES, SceneSpec, Shape, Task  # noqa: E402
 from swim_deploy.scene_estimate import (  # noqa: E402
     NOMINAL_OBJECT_HEIGHT, PARALLAX, SceneEstimateError, estimate_scene, height_of, place)
 from swim_deploy.segmentation import segment, yaw_error  # noqa: E402
@@ -117,11 +117,11 @@ def _pct(v: list[float], q: float) -> float:
     return float(np.percentile(v, q)) if v else float("nan")
 
 
-def _conditions(n: int | None) -> list[SceneSpec]:
+def _conditions(n: int | None, split: str = "test") -> list[SceneSpec]:
     out = []
     for task in (Task.PACKING, Task.REACHING, Task.GRASPING):
-        count = default_count(task, "test") if n is None else min(n, default_count(task, "test"))
-        out += [get_condition(task, "test", i) for i in range(count)]
+        count = default_count(task, split) if n is None else min(n, default_count(task, split))
+        out += [get_condition(task, split, i) for i in range(count)]
     return out
 
 
@@ -129,7 +129,7 @@ def figure_segmentation(args: argparse.Namespace) -> dict:
     """Segmentation and scene estimate on the twin's first frames of every test condition."""
     frames = TwinFrames()
     cal, cal_src = load_calibration(Path(args.calibration), frames)
-    specs = _conditions(args.conditions)
+    specs = _conditions(args.conditions, args.split)
     modes: dict[str, Callable] = {
         "parallax (default)": lambda det, truth: height_of(det, PARALLAX, cal),
         f"one nominal {1000 * NOMINAL_OBJECT_HEIGHT:.1f} mm": lambda det, truth: NOMINAL_OBJECT_HEIGHT,
@@ -137,7 +137,8 @@ def figure_segmentation(args: argparse.Namespace) -> dict:
     }
     pos = {k: [] for k in modes}
     yaw: dict[Shape, list[float]] = {s: [] for s in Shape}
-    size_err, height_err = [], []
+    size_err: dict[Shape, list[float]] = {s: [] for s in Shape}
+    height_err: list[float] = []
     n_obj = colour_ok = shape_ok = missed = spurious = 0
     scenes_ok, target_ok, refused = 0, 0, []
     t_seg, t_est = [], []
@@ -177,7 +178,7 @@ def figure_segmentation(args: argparse.Namespace) -> dict:
                 pos[mode].append(1000 * math.hypot(p.x - obj.x, p.y - obj.y))
             p = placed[i]
             height_err.append(1000 * (p.height - obj.height))
-            size_err.append(1000 * (p.size - obj.size))
+            size_err[obj.shape].append(1000 * (p.size - obj.size))
             if det.shape is obj.shape:
                 yaw[obj.shape].append(math.degrees(yaw_error(p.yaw, obj.yaw, obj.shape)))
         spurious += len(dets) - len(used)
@@ -192,7 +193,7 @@ def figure_segmentation(args: argparse.Namespace) -> dict:
                     math.hypot(est.target.x - truth.target.x, est.target.y - truth.target.y) < MATCH_RADIUS
     n_scene = len(specs)
     res = {
-        "calibration": cal_src, "scenes": n_scene, "objects": n_obj,
+        "calibration": cal_src, "split": args.split, "scenes": n_scene, "objects": n_obj,
         "colour_accuracy": colour_ok / max(n_obj, 1), "shape_accuracy": shape_ok / max(n_obj, 1),
         "missed": missed, "spurious": spurious, "scenes_estimated": scenes_ok, "targets_right": target_ok,
         "refused": refused, "problems": wrong,
@@ -200,7 +201,8 @@ def figure_segmentation(args: argparse.Namespace) -> dict:
                         for m, v in pos.items()},
         "yaw_deg": {s.value: {"n": len(v), "p50": _pct(v, 50), "p95": _pct(v, 95), "max": max(v, default=float("nan"))}
                     for s, v in yaw.items() if s is not Shape.CYLINDER},
-        "size_error_mm": {"p5": _pct(size_err, 5), "p50": _pct(size_err, 50), "p95": _pct(size_err, 95)},
+        "size_error_mm": {s.value: {"p5": _pct(v, 5), "p50": _pct(v, 50), "p95": _pct(v, 95)}
+                          for s, v in size_err.items()},
         "height_error_mm": {"p5": _pct(height_err, 5), "p50": _pct(height_err, 50), "p95": _pct(height_err, 95)},
         "ms_per_frame": {"segment_p50": 1000 * _pct(t_seg, 50), "segment_p95": 1000 * _pct(t_seg, 95),
                          "estimate_p50": 1000 * _pct(t_est, 50), "estimate_p95": 1000 * _pct(t_est, 95)},
@@ -211,9 +213,11 @@ def figure_segmentation(args: argparse.Namespace) -> dict:
 
 def _print_segmentation(r: dict) -> None:
     ok = lambda good: "ok" if good else "MISSED"  # noqa: E731
-    print(f"segmentation on the twin: {r['scenes']} test scenes, {r['objects']} objects; calibration: {r['calibration']}")
-    print(f"  colour accuracy   {100 * r['colour_accuracy']:6.2f} %   (target >= 99 %: {ok(r['colour_accuracy'] >= 0.99)})")
-    print(f"  shape accuracy    {100 * r['shape_accuracy']:6.2f} %   (target >= 99 %: {ok(r['shape_accuracy'] >= 0.99)})")
+    print(f"segmentation on the twin: {r['scenes']} {r['split']} scenes, {r['objects']} objects; "
+          f"calibration: {r['calibration']}")
+    for key in ("colour", "shape"):
+        acc = r[f"{key}_accuracy"]
+        print(f"  {key} accuracy{' ' * (7 - len(key))} {100 * acc:6.2f} %   (target >= 99 %: {ok(acc >= 0.99)})")
     print(f"  missed objects    {r['missed']:6d}     spurious detections {r['spurious']} (the robot among them)")
     print(f"  scenes estimated  {r['scenes_estimated']:6d}/{r['scenes']}  right target/direction {r['targets_right']}")
     print("  centroid error, mm (table frame, vs the twin's true placed poses), by how heights are known:")
@@ -225,9 +229,11 @@ def _print_segmentation(r: dict) -> None:
     print(f"    {'shape':20s} {'n':>4s} {'p50':>6s} {'p95':>6s} {'max':>6s}")
     for s, v in r["yaw_deg"].items():
         print(f"    {SHAPE_NAMES[Shape(s)]:20s} {v['n']:4d} {v['p50']:6.2f} {v['p95']:6.2f} {v['max']:6.2f}")
-    se, he = r["size_error_mm"], r["height_error_mm"]
-    print(f"  size (circumradius) error, mm: p5 {se['p5']:+.2f}  p50 {se['p50']:+.2f}  p95 {se['p95']:+.2f}")
-    print(f"  parallax height error, mm:     p5 {he['p5']:+.2f}  p50 {he['p50']:+.2f}  p95 {he['p95']:+.2f}")
+    print("  size (circumradius) error, mm:  " + "  ".join(
+        f"{SHAPE_NAMES[Shape(s)]} {v['p50']:+.2f} [{v['p5']:+.2f}, {v['p95']:+.2f}]"
+        for s, v in r["size_error_mm"].items()))
+    he = r["height_error_mm"]
+    print(f"  parallax height error, mm:      p50 {he['p50']:+.2f} [p5 {he['p5']:+.2f}, p95 {he['p95']:+.2f}]")
     t = r["ms_per_frame"]
     print(f"  time per 640x480 frame, ms: segment p50 {t['segment_p50']:.1f} / p95 {t['segment_p95']:.1f}; "
           f"scene estimate p50 {t['estimate_p50']:.1f} / p95 {t['estimate_p95']:.1f}")
@@ -245,7 +251,9 @@ FIGURES: dict[str, Callable[[argparse.Namespace], dict]] = {
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--only", action="append", choices=sorted(FIGURES), help="figure(s) to run (default: all)")
-    ap.add_argument("--conditions", type=int, default=None, help="first N test conditions per task (default: all)")
+    ap.add_argument("--conditions", type=int, default=None, help="first N conditions per task (default: all)")
+    ap.add_argument("--split", default="test", choices=("test", "train"),
+                    help="conditions to lay out (default test; design choices are checked on train)")
     ap.add_argument("--calibration", default=str(CALIBRATION), help="calibration YAML (made on the twin if missing)")
     ap.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
     args = ap.parse_args(argv)

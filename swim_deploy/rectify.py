@@ -11,11 +11,13 @@ appears where and as large as it did in training.
 Why the table plane (``plane_z = 0``): it is the one plane a planar calibration knows exactly
 and what most of the view is. Anything above it is seen where its camera ray meets the table,
 shifted away from the camera's nadir by ``z * r / (H - z)`` (``parallax_m``; r: distance from the
-nadir, H: camera height). For the twin's camera (1.0 m up, nadir near the window centre): the
-robot's top surface (5-20 mm high, within ~0.3 m of the nadir) shifts by <= 6 mm (~2 px of the
-2.7 mm policy pixels), a 40 mm object top at the window's edge by up to ~16 mm (~6 px): an object
-looks a little farther out and larger than in training, the body a little wider. A plane at the
-body's mid-height (``plane_z`` ~ 0.01 m) halves the body's shift at the cost of the table's.
+nadir, H: camera height). Measured for the twin's calibrated camera (1.0 m up over (0.175, -0.014)):
+the straight robot's top surface shifts by <= 3.6 mm at its thick base and ~1.2 mm along the rest
+(a policy pixel is 2.7 mm), a body coiled within 0.15 m of the nadir by <= 2.2 mm; object tops
+at the workspace corners by 10-17 mm (25-40 mm tall), ~4-6 px: an object far out looks a little
+farther out and larger than in training. ``plane_z`` of a few mm trades the body's shift against
+the table's. Output pixels the camera does not see (``coverage`` < 1; the twin misses a sliver
+of one window corner) repeat the nearest edge pixel.
 """
 
 from __future__ import annotations
@@ -74,7 +76,8 @@ class PolicyView:
         """(size, size, 3) uint8 view of one camera frame (RGB in, RGB out)."""
         if not isinstance(frame_rgb, np.ndarray) or frame_rgb.dtype != np.uint8 or frame_rgb.ndim != 3 \
                 or frame_rgb.shape[2] != 3:
-            got = f"{frame_rgb.dtype} {frame_rgb.shape}" if isinstance(frame_rgb, np.ndarray) else type(frame_rgb).__name__
+            got = (f"{frame_rgb.dtype} {frame_rgb.shape}" if isinstance(frame_rgb, np.ndarray)
+                   else type(frame_rgb).__name__)
             raise ValueError(f"PolicyView: expected an HxWx3 uint8 RGB frame, got {got}")
         h, w = frame_rgb.shape[:2]
         if (w, h) != self.source_size:
@@ -87,11 +90,7 @@ class PolicyView:
         from_pts = np.asarray(xy, dtype=float).reshape(-1, 2)
         zz = np.broadcast_to(np.asarray(z, dtype=float), (len(from_pts),))
         px = np.asarray(self.calibration.table_to_pixel(np.column_stack([from_pts, zz])))
-        seen = _unproject_on(self.calibration, px, self.plane_z)
+        if not hasattr(self.calibration, "pixel_to_table"):
+            raise ValueError("parallax_m: the calibration has no pixel_to_table")
+        seen = np.asarray(self.calibration.pixel_to_table(px, z=self.plane_z)).reshape(-1, 2)
         return np.linalg.norm(seen - from_pts, axis=1)
-
-
-def _unproject_on(calibration, px: np.ndarray, z: float) -> np.ndarray:
-    if not hasattr(calibration, "pixel_to_table"):
-        raise ValueError("parallax_m: the calibration has no pixel_to_table")
-    return np.asarray(calibration.pixel_to_table(px, z=z)).reshape(-1, 2)

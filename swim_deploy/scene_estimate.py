@@ -11,14 +11,16 @@ training scenes; the instruction (``parse_instruction``) names the target.
 
 Heights: a height off by dh moves a position by about dh * r / H (r: distance from the camera's
 nadir, H: camera height; up to 3 mm for the 25-40 mm objects 0.45 m out under a camera 1 m up).
-By default (``object_height_m="parallax"``) each object's height is *measured* from the same
-parallax: the blob of the top and its visible side faces reaches, on the side towards the
-camera's nadir, the base's edge at z = 0; the height is the one at which the top outline's inner
-edge lands on it (``parallax_height``), kept within the object models' ``height_range_m``. Where
-the parallax is too small to measure (under the camera, or an orthographic view) the error it
-would cause is as small, and the middle of the range is used. Alternatively ``object_height_m``
-is the measured height of the object models: one number, a ``(colour, shape) -> height``
-mapping, or a function of the detection.
+By default (``object_height_m="parallax"``) each object's height is *measured* from that very
+parallax: towards the camera's nadir, the blob of the top and its visible side faces ends at the
+base's edge on the table, and unprojected at the true height the top outline ends there too
+(``parallax_height``: the median over directions within 45 deg of the nadir's of the height where
+the two outlines' support lines meet). The measurement is weighed against the object models'
+``height_range_m`` by variance (an outline edge is good to ~0.5 px, i.e. to 0.5 px / (r / H) in
+height): far out, where heights matter, it is measured; under the camera (or in an orthographic
+view), where they do not, the middle of the range is used. Alternatively ``object_height_m`` is
+the measured height of the object models: one number, a ``(colour, shape) -> height`` mapping, or
+a function of the detection.
 
 Refusals happen here, before any motion: no target or two targets in the image (``TargetError``),
 an object cut off by the image border or lying outside the workspace (``WorkspaceError``).
@@ -35,6 +37,8 @@ from dataclasses import dataclass, replace
 from typing import Callable, Mapping, Protocol
 
 import numpy as np
+
+from swim_flow.errors import UserError
 
 from spirob.instructions import parse_instruction
 from spirob.scene import (
@@ -78,7 +82,7 @@ class PixelToTable(Protocol):
     def pixel_to_table(self, uv_px: np.ndarray, z: float | np.ndarray = 0.0) -> np.ndarray: ...
 
 
-class SceneEstimateError(ValueError):
+class SceneEstimateError(UserError, ValueError):
     """The frame cannot be turned into a scene; the message says why, before any motion."""
 
 
@@ -137,42 +141,59 @@ def height_of(det: Detection, source: HeightSource, calibration: PixelToTable | 
     return float(h)
 
 
-#: Fraction of outline points that make up an outline's inner edge (robust to a stray pixel).
-_EDGE_QUANTILE = 0.02
+#: Localisation error of an outline's edge, px (measured: ~0.3-0.5 px on the twin's JPEG frames).
+EDGE_NOISE_PX = 0.5
+#: Half-angle of the cone of directions towards the nadir in which the base bounds the blob, deg.
+_CONE_DEG = 45.0
 
 
 def parallax_height(det: Detection, calibration: PixelToTable,
                     height_range_m: tuple[float, float] = HEIGHT_RANGE) -> float | None:
-    """Height at which the top outline's inner edge (towards the nadir) meets the base's, m.
+    """An object's top height from the parallax of its top against its base, m (module docstring).
 
-    Unprojected at its true height the top outline *is* the footprint, so its inner edge lies on
-    the blob's inner edge unprojected at z = 0 (the base, seen past the side faces). None if the
-    detection has no blob of its own or the parallax is too small to measure.
+    Unprojected at its true height the top outline *is* the footprint, so towards the nadir its
+    support lines are the base's: those of the blob (top and sides) unprojected at z = 0. None if
+    the detection has no blob of its own or the parallax is too small to measure.
     """
     if det.blob_contour is None:
         return None
     lo, hi = height_range_m
     probe = 0.1
-    c = np.asarray(det.centroid_px, dtype=float).reshape(1, 2)
-    run = (calibration.pixel_to_table(c, z=0.0) - calibration.pixel_to_table(c, z=probe)).reshape(2) / probe
+    centre = np.asarray(det.centroid_px, dtype=float).reshape(1, 2)
+    run = (calibration.pixel_to_table(centre, z=0.0)
+           - calibration.pixel_to_table(centre, z=probe)).reshape(2) / probe  # horizontal, per metre of z
     if float(np.hypot(*run)) < MIN_PARALLAX:
         return None
-    out = run / np.hypot(*run)  # away from the nadir
-    edge = lambda pts: np.quantile(pts @ out, _EDGE_QUANTILE, axis=-1)  # noqa: E731
-    base = float(edge(np.asarray(calibration.pixel_to_table(det.blob_contour, z=0.0))))
+    inward = -run / np.hypot(*run)  # towards the nadir
+    ang = np.radians(np.linspace(-_CONE_DEG, _CONE_DEG, 2 * int(_CONE_DEG / 5) + 1))
+    c, s = np.cos(ang), np.sin(ang)
+    dirs = np.stack([c * inward[0] - s * inward[1], s * inward[0] + c * inward[1]], axis=1)  # (D, 2)
+    base = (np.asarray(calibration.pixel_to_table(det.blob_contour, z=0.0)) @ dirs.T).max(axis=0)  # (D,)
     # a ray's point is linear in z: unproject the top outline twice, interpolate the rest
     top0 = np.asarray(calibration.pixel_to_table(det.contour, z=0.0))
     slope = (np.asarray(calibration.pixel_to_table(det.contour, z=probe)) - top0) / probe
     heights = np.linspace(0.0, 2.0 * hi, 81)
-    top = edge(top0[None] + heights[:, None, None] * slope[None])
-    # top edge moves towards the nadir (decreases) with h: the crossing with the base's edge
-    below = np.nonzero(top <= base)[0]
-    if len(below) == 0:
-        return hi
-    k = int(below[0])
-    if k == 0:
-        return lo
-    h = heights[k - 1] + (heights[k] - heights[k - 1]) * (top[k - 1] - base) / (top[k - 1] - top[k])
+    top = ((top0[None] + heights[:, None, None] * slope[None]) @ dirs.T).max(axis=1)  # (H, D)
+    # towards the nadir the top's support grows with h; where it meets the base's, h is the height
+    crossings = []
+    for j in range(len(dirs)):
+        above = np.nonzero(top[:, j] >= base[j])[0]
+        if len(above) == 0:
+            crossings.append(heights[-1])
+        elif above[0] == 0:
+            crossings.append(0.0)
+        else:
+            k = int(above[0])
+            t0, t1 = top[k - 1, j], top[k, j]
+            crossings.append(heights[k - 1] + (heights[k] - heights[k - 1]) * (base[j] - t0) / (t1 - t0))
+    measured = float(np.median(crossings))
+    # weigh the measurement against the models' height range by their variances: an edge error
+    # of EDGE_NOISE_PX is a height error of (pixel size) / (ray run per metre of height)
+    px = np.asarray(calibration.pixel_to_table(np.vstack([centre, centre + [1.0, 0.0]]), z=0.0))
+    sigma_m = EDGE_NOISE_PX * float(np.hypot(*(px[1] - px[0]))) / float(np.hypot(*run))
+    sigma_0 = (hi - lo) / math.sqrt(12.0)
+    w = sigma_0 ** 2 / (sigma_0 ** 2 + sigma_m ** 2)
+    h = w * measured + (1.0 - w) * 0.5 * (lo + hi)
     return float(min(max(h, lo), hi))
 
 

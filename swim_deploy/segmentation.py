@@ -3,36 +3,45 @@
 Why this way. The objects come in three saturated colours (``spirob.scene.COLOUR_RGB``) on a grey
 table, next to a near-white robot with a dark mount: saturation alone separates objects from
 everything else, hue names the colour. An overhead camera sees an object's *top* face plus, off
-the optical axis, some of its side faces; those are the same hue and saturation but lit mostly by
-the ambient light, so they are less than ~55 % as bright as the top (the light comes from above).
-Keeping the pixels of each blob brighter than ``TOP_FRACTION`` of its top's brightness isolates
-the top face, whose outline is the object's footprint at its (known) top height — the scene
-estimate unprojects it there.
+the optical axis, some of its side faces; those are the same hue but lit mostly by the ambient
+light, so they are about half as bright as the top (the light comes from above). Keeping the
+pixels of a blob brighter than ``TOP_FRACTION`` of its top isolates the top face, whose outline
+is the object's footprint at its top height: the scene estimate unprojects it there, and reads
+the height itself from how far the blob (top and sides) reaches past the top.
 
-Thresholds (``colour_thresholds``), derived from the nominal colours, not tuned per frame:
+Detection thresholds (``colour_thresholds``), derived from the nominal colours, not tuned per
+frame:
 
 * hue within ``HUE_TOL_DEG`` = 25 deg of the nominal hue (red 2, green 128, blue 229 deg: 100 deg
   apart). A +-5 % per-channel white balance moves these hues by < 5 deg; grey light none.
-* saturation >= ``SAT_FRACTION`` = 0.5 of the nominal saturation (0.83-0.88): the half-way point
-  between an object and the grey table (saturation ~0.05; the robot ~0.1 after white balance), so
-  the mask's edge sits at pixels about half covered. Exposure (+-10 %) scales saturation by ~1,
-  noise (sigma 2/255) moves it by < 0.02.
-* value >= ``V_MIN`` = 40/255, so hue is meaningful; then the top-face cut above.
+* saturation >= ``SAT_FRACTION`` = 0.5 of the nominal saturation (0.83-0.88): half way between an
+  object and the grey table (~0.05; the robot ~0.1 after white balance). Exposure (+-10 %) leaves
+  saturation unchanged up to clipping, noise (sigma 2/255) moves it by < 0.02.
+* value >= ``V_MIN`` = 40/255, so that hue means something.
+
+Checked at the corners of the published ranges (exposure 0.9 and 1.1 x white balance 0.95/1.05
+per channel, and noise sigma 4/255) on 36 training scenes of the twin: every object found with
+its colour and shape.
 
 Morphology: the colour mask is *opened by reconstruction* (components that survive a 3x3 opening
 are kept whole), which drops specks and one-pixel JPEG chroma fringes without eroding the thin
-points of a small star; the top-face mask is closed (3x3) to fill noise pinholes.
+points of a small star; each top-face mask is closed (3x3) to fill noise pinholes.
 
-Sub-pixel outline: each top-face mask is upsampled x4 (bilinear) and cut at 0.5, so the contour
-runs along the pixel edges between inside and outside pixels rather than through the centres of
-the boundary pixels (which would shrink a 10 px radius by 5 %).
+Outline (``_top_faces``): a soft top-face membership per pixel, then the 0.5 level of its x4
+bilinear upsampling (``_outline``), so the outline follows half-covered pixels at sub-pixel
+precision. Membership is the smallest of: coverage on the chroma plane (colour mixes linearly
+between the object's and the table's, read on a ring outside the blob), luma relative to the
+top (``TOP_FRACTION`` at 0.5: the top/side edge), and — for tops darker than the table by
+``LUMA_CONTRAST`` (red, blue) — luma coverage between table and top: JPEG keeps luma at full
+resolution but halves and blurs chroma, which would round and shrink small outlines.
 
-Shape: each of the four models is fitted to the outline — centre from the mask's moments, size
-from its area, yaw from the Fourier phase of the outline's radius r(theta) (star: 5th harmonic,
-hexagon: 6th) or the minimum-area rectangle (box: long axis and side ratio) — then drawn on the
-same x4 grid; the best intersection-over-union wins, its IoU is the ``score`` and the gap to the
-runner-up the ``margin``. IoU on the object's own pixels is insensitive to the mild perspective,
-lens distortion and JPEG blur of an overhead webcam.
+Shape (``classify``): the outline's radial harmonics and model fits. Each of the four models is
+fitted — centre from the mask's moments, size from its area, yaw from the Fourier phase of the
+outline's radius r(theta) (star: 5th harmonic, hexagon: 6th) or the minimum-area rectangle (box:
+long axis and side ratio) — and drawn on the same x4 grid for its IoU. Star or not is the 5th
+harmonic's amplitude, box or round the box model's IoU lead, hexagon or cylinder the 6th
+harmonic (their IoUs differ by < 1 % at 10 px radii, the harmonic by 3x). ``score`` is the
+chosen model's IoU, ``confidence`` the distance from the thresholds on the way.
 
 Coordinates: pixels with OpenCV's convention (pixel centres at integers, u right, v down).
 ``yaw`` is measured counter-clockwise *as seen on the screen* (u right, v up) from the image's +u
@@ -40,7 +49,7 @@ axis to the shape's reference feature — a hexagon vertex, a star tip, a box's 
 conventions of ``spirob.scene.footprint`` — normalised to [0, period) with period 180 deg (box),
 60 (hexagon), 72 (star), 0 for a cylinder. Screen and table frames are both right-handed, so a
 camera looking down maps one to the other by a rotation (the scene estimate does it through the
-calibration).
+calibration; in the nominal view, table yaw = image yaw - 90 deg).
 """
 
 from __future__ import annotations
@@ -56,9 +65,12 @@ from spirob.scene import COLOUR_RGB, PENTAGRAM_INNER_RATIO, SHAPE_NAMES, Colour,
 HUE_TOL_DEG = 25.0
 SAT_FRACTION = 0.5
 V_MIN = 40
-#: Top face: pixels at least this fraction as bright as the blob's top (its 90th percentile of
-#: value). Top faces are lit ~1.0-1.15 (ambient 0.35 + diffuse), side faces <= ~0.55: the midpoint.
+#: Top face: pixels at least this fraction as bright (luma) as the blob's top (90th percentile of
+#: its fully covered core). Tops are lit ~1.0-1.15 (ambient 0.35 + diffuse), sides <= ~0.55.
 TOP_FRACTION = 0.75
+#: Luma step (0..255) from the table down to a top face above which the top's edge on the table
+#: is read in luma (sharp after JPEG) rather than chroma (blurred over ~2 px by 4:2:0 subsampling).
+LUMA_CONTRAST = 30.0
 #: Upsampling of each top-face mask for its sub-pixel outline and the model fits.
 UPSAMPLE = 4
 #: Blobs smaller than this (pixels of top face) are noise. The smallest object (a 15 mm star) is
@@ -310,14 +322,13 @@ def segment(
             if not keep[i] or area < min_area_px:
                 continue
             border = x0 == 0 or y0 == 0 or x0 + w == width or y0 + hh == height
-            pad = 3  # room for the soft edge
+            pad = 6  # room for the soft edge and the table ring around it
             xa, ya = max(x0 - pad, 0), max(y0 - pad, 0)
             xb, yb = min(x0 + w + pad, width), min(y0 + hh + pad, height)
             comp = labels[ya:yb, xa:xb] == i
-            faces = _top_faces(comp, s[ya:yb, xa:xb], ycc[ya:yb, xa:xb].astype(np.float32), top_fraction,
-                               min_area_px)
+            faces, blob_soft = _top_faces(comp, ycc[ya:yb, xa:xb].astype(np.float32), top_fraction, min_area_px)
             # the whole blob (top and visible sides) of a single object: its base's parallax
-            blob = _outline(comp.astype(np.float32), xa, ya) if len(faces) == 1 else None
+            blob = _outline(blob_soft, xa, ya) if len(faces) == 1 else None
             for soft in faces:
                 det = _describe(soft, xa, ya, th.colour, border, None if blob is None else blob[0])
                 if det is not None and det.area_px >= min_area_px:
@@ -326,40 +337,50 @@ def segment(
     return out
 
 
-def _top_faces(comp: np.ndarray, sat: np.ndarray, ycc: np.ndarray, top_fraction: float,
-               min_area_px: float) -> list[np.ndarray]:
+def _top_faces(comp: np.ndarray, ycc: np.ndarray, top_fraction: float,
+               min_area_px: float) -> tuple[list[np.ndarray], np.ndarray]:
     """Soft top-face masks (one per top face) of one colour blob, in the blob's ROI.
 
-    Brightness is luma (Y): JPEG keeps it at full resolution while it halves and blurs chroma, so
-    a value/saturation cut would eat into a face's edge where blurred chroma meets sharp luma.
-    The top's luma is the 90th percentile over the blob's fully saturated core (its table-mixed
-    rim, brighter than a blue or red top, is left out). Coverage by the object is measured on the
-    chroma plane, where a pixel's colour mixes linearly between the object's and the table's.
+    Coverage by the object is measured on the chroma plane, where a pixel's colour mixes linearly
+    between the object's and the table's (the table's chroma is read on a ring 3-5 px outside the
+    blob, beyond the mixed pixels). Chroma scales with brightness, so the shaded side faces sit at
+    about half coverage too. Brightness is luma (Y): JPEG keeps it at full resolution while it
+    halves and blurs chroma, so a value/saturation cut would eat into a face's edge where blurred
+    chroma meets sharp luma. The top's luma is the 90th percentile over the blob's fully covered
+    core (its table-mixed rim, brighter than a blue or red top, is left out).
     """
     y, chroma = ycc[..., 0], ycc[..., 1:]
-    s_blob = sat[comp]
-    core = comp & (sat >= 0.8 * np.percentile(s_blob, 90))
+    c8 = comp.astype(np.uint8)
+    ring = cv2.dilate(c8, _K3, iterations=5).astype(bool) & ~cv2.dilate(c8, _K3, iterations=2).astype(bool)
+    c_bg = np.median(chroma[ring], axis=0) if ring.any() else np.array([128.0, 128.0])
+    d = chroma - c_bg
+    dist = np.hypot(d[..., 0], d[..., 1])
+    strong = comp & (dist >= np.percentile(dist[comp], 80))
+    axis = d[strong].mean(axis=0)
+    f_col = np.clip((d @ axis) / max(float(axis @ axis), 1.0), 0.0, 1.0)
+    core = comp & (f_col >= 0.8)
     if not core.any():
-        return []
+        return [], comp.astype(np.float32)
     y_top = float(np.percentile(y[core], 90))
     top = (core & (y >= top_fraction * y_top)).astype(np.uint8)
-    top = cv2.morphologyEx(top, cv2.MORPH_CLOSE, _K3) & comp.astype(np.uint8)
+    top = cv2.morphologyEx(top, cv2.MORPH_CLOSE, _K3) & c8
     m, tl, tstats, _ = cv2.connectedComponentsWithStats(top, connectivity=8)
-    ring = cv2.dilate(comp.astype(np.uint8), _K3, iterations=2).astype(bool) & ~comp
-    c_bg = np.median(chroma[ring], axis=0) if ring.any() else np.array([128.0, 128.0])
-    c_obj = np.median(chroma[top > 0], axis=0) if top.any() else c_bg
-    axis = c_obj - c_bg
-    f_col = np.clip(((chroma - c_bg) @ axis) / max(float(axis @ axis), 1.0), 0.0, 1.0)
     lo = 2.0 * top_fraction - 1.0  # f_top = 0.5 exactly at top_fraction * y_top
     f_top = np.clip((y / max(y_top, 1.0) - lo) / (1.0 - lo), 0.0, 1.0)
-    soft = np.minimum(f_col, f_top)
+    y_bg = float(np.median(y[ring])) if ring.any() else 255.0
+    if y_bg - y_top >= LUMA_CONTRAST:
+        # a top darker than the table: its edge on the table is sharper in luma than in chroma
+        f_lum = np.clip((y_bg - y) / (y_bg - y_top), 0.0, 1.0)
+        soft = np.minimum(np.minimum(f_lum, f_top), np.clip(2.0 * f_col, 0.0, 1.0))
+    else:
+        soft = np.minimum(f_col, f_top)
     out = []
     for j in range(1, m):
         if tstats[j, cv2.CC_STAT_AREA] < min_area_px:
             continue
         near = cv2.dilate((tl == j).astype(np.uint8), _K3, iterations=2).astype(np.float32)
         out.append(soft * near)
-    return out
+    return out, comp.astype(np.float32)
 
 
 _PAD = 2  # zero border around an ROI before upsampling, so outlines close

@@ -137,10 +137,10 @@ def test_missing_target_is_refused_naming_what_was_seen(env512):
     _, dets, cal = _nominal(env512, spec)
     with pytest.raises(TargetError, match=r"^no green cylinder in the image \(saw: "):
         estimate_scene(dets, cal, "grasp the green cylinder", Task.GRASPING)
-    try:
+    with pytest.raises(TargetError) as info:
         estimate_scene(dets, cal, "grasp the green cylinder", Task.GRASPING)
-    except TargetError as exc:
-        assert {"red cylinder", "blue pentagram", "green hexagonal prism"} <= set(str(exc).split("(saw: ")[1][:-1].split(", "))
+    seen = set(str(info.value).split("(saw: ")[1][:-1].split(", "))
+    assert seen == {"red cylinder", "blue pentagram", "green hexagonal prism"}
 
 
 def test_two_matching_targets_are_refused(env512):
@@ -293,6 +293,23 @@ def test_twin_frames_give_the_placed_scene(twin, task, index):
         assert (e.colour, e.shape, e.role) == (obj.colour, obj.shape, obj.role), (obj, e)
         assert err <= TWIN_POSITION_MM, f"{obj.name}: {err:.2f} mm off"
         assert math.degrees(yaw_error(e.yaw, obj.yaw, obj.shape)) <= TWIN_YAW_DEG, (obj, e.yaw)
+
+
+@pytest.mark.parametrize("exposure,white_balance", [(0.9, (1.05, 0.95, 0.95)), (1.1, (0.95, 1.05, 1.05))])
+def test_twin_colours_survive_the_published_light_and_white_balance_ranges(twin, exposure, white_balance):
+    from swim_twin.camera import TwinCamera
+
+    placed = twin.layout(get_condition("reaching", "test", 2), 11)
+    look = replace(twin.spec, exposure_gain=exposure, white_balance=white_balance)
+    with TwinCamera(twin.plant.model, look, seed=11) as cam:
+        rgb = cam.render(twin.plant.env.data)
+    ok, buf = cv2.imencode(".jpg", rgb[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, look.jpeg_quality])
+    img = np.ascontiguousarray(cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1])
+    est = estimate_scene(segment(img), twin.calibration, placed.instruction, placed.task)
+    assert sorted(o.name for o in est.objects) == sorted(o.name for o in placed.objects)
+    for obj in placed.objects:
+        e = _match(est.objects, obj.x, obj.y)
+        assert 1000 * math.hypot(e.x - obj.x, e.y - obj.y) <= TWIN_POSITION_MM
 
 
 def test_twin_heights_matter_and_parallax_measures_them(twin):
