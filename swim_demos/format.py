@@ -34,6 +34,8 @@ from typing import Any, Iterator
 
 import numpy as np
 
+from swim_flow.errors import UserError
+
 FORMAT_NAME = "swim-demos"
 FORMAT_VERSION = 1
 
@@ -57,7 +59,7 @@ N_ANCHORS = 4
 PNG_COMPRESSION = 1  # measured on real frames: same size as level 3 (~2.5 KiB), 1.3 ms encode, 0.3 ms decode
 
 
-class DatasetFormatError(RuntimeError):
+class DatasetFormatError(UserError, RuntimeError):
     """A dataset file is missing, corrupt, truncated or from an incompatible version.
 
     ``path`` is the offending file, so a user knows exactly what to regenerate or delete.
@@ -111,7 +113,9 @@ def save_npy(path: Path, array: np.ndarray) -> None:
 
 def read_json(path: Path) -> Any:
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise DatasetFormatError(path, f"not UTF-8 text ({exc.reason} at byte {exc.start})") from None
     except FileNotFoundError:
         raise DatasetFormatError(path, "file is missing") from None
     except OSError as exc:
@@ -124,7 +128,9 @@ def read_json(path: Path) -> Any:
 
 def iter_jsonl(path: Path) -> Iterator[tuple[int, dict[str, Any]]]:
     try:
-        lines = path.read_text().splitlines()
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except UnicodeDecodeError as exc:
+        raise DatasetFormatError(path, f"not UTF-8 text ({exc.reason} at byte {exc.start})") from None
     except FileNotFoundError:
         raise DatasetFormatError(path, "file is missing (an unfinished generation? rerun "
                                  "`swim-flow demos generate` with the same --out to resume)") from None

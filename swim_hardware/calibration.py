@@ -25,11 +25,14 @@ from typing import Any, NamedTuple, Sequence
 import numpy as np
 import yaml
 
+from swim_flow import safe_yaml
+from swim_flow.errors import UserError
+
 VERSION = 1
 _UNDISTORT_CRITERIA = (3, 100, 1e-10)  # cv2.TERM_CRITERIA_COUNT + EPS
 
 
-class CalibrationError(ValueError):
+class CalibrationError(UserError, ValueError):
     """Calibration failed, or a calibration file is unusable; the message names file and key."""
 
 
@@ -257,10 +260,9 @@ class Calibration:
         if not path.is_file():
             raise CalibrationError(f"{path}: no such calibration file")
         try:
-            with path.open(encoding="utf-8") as f:  # a stream: YAML errors then name the file
-                data = yaml.safe_load(f)
-        except (yaml.YAMLError, UnicodeDecodeError) as exc:
-            raise CalibrationError(f"{path}: not a valid YAML file: {exc}") from None
+            data = safe_yaml.load(path)  # UTF-8 only, alias bombs refused
+        except safe_yaml.UserFileError as exc:
+            raise CalibrationError(str(exc)) from None
         return _from_dict(data, str(path))
 
 

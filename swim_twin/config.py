@@ -19,6 +19,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from swim_flow.errors import UserError
+
 #: sha256 of configs/twin/spirob_twin.yaml as frozen on 2026-12-15, before any deployment trial.
 FROZEN_SHA256 = "2b91dfaf2343466873865c59f03ec217102c53c4b16d6c2dc59187230006d656"
 DEFAULT_PATH = Path(__file__).resolve().parent.parent / "configs" / "twin" / "spirob_twin.yaml"
@@ -26,7 +28,7 @@ N_JOINTS = 24
 CONFIG_VERSION = 1
 
 
-class TwinConfigError(ValueError):
+class TwinConfigError(UserError, ValueError):
     """A twin config that cannot be used; the message names the file and the key."""
 
 
@@ -165,16 +167,16 @@ def parse(data: Any, path: str = "<twin config>", sha256: str = "") -> TwinConfi
 
 def load(path: str | Path = DEFAULT_PATH) -> TwinConfig:
     """Read and validate a twin config file."""
-    import yaml
+    from swim_flow import safe_yaml
 
     p = Path(path)
     if not p.is_file():
         raise TwinConfigError(f"{p}: twin config file not found")
     raw = p.read_bytes()
     try:
-        data = yaml.safe_load(raw.decode("utf-8"))
-    except (UnicodeDecodeError, yaml.YAMLError) as exc:
-        raise TwinConfigError(f"{p}: not a readable YAML file: {exc}") from None
+        data = safe_yaml.load(p)
+    except safe_yaml.UserFileError as exc:
+        raise TwinConfigError(f"not a readable twin config: {exc}") from None
     return parse(data, str(p), hashlib.sha256(raw).hexdigest())
 
 

@@ -27,12 +27,15 @@ from typing import Any
 
 import numpy as np
 
+from swim_flow import safe_yaml
+from swim_flow.errors import UserError
+
 #: the paper's physical table (successes of 20), for side-by-side reports
 PAPER = {"direct": {"packing": 15, "reaching": 8, "grasping": 5},
          "swim": {"packing": 20, "reaching": 16, "grasping": 15}}
 
 
-class TrialsError(ValueError):
+class TrialsError(UserError, ValueError):
     """A trials request that cannot run (bad dataflow, task, counts)."""
 
 
@@ -150,7 +153,7 @@ def append_referee(rrd: Path, verdict: dict, truth: list, recording_id: str, kin
 
     tmp = rrd.with_suffix(".tmp.rrd")
     rec = rr.RecordingStream("swim-flow", recording_id=recording_id)
-    from .blueprints import deployment_blueprint
+    from swim_deploy.blueprints import deployment_blueprint
 
     rec.save(str(tmp), default_blueprint=deployment_blueprint(kind))
     rec.send_chunks(list(RrdReader(rrd).stream()))
@@ -195,7 +198,7 @@ def run_trials(cfg: TrialsConfig, progress: bool = True) -> list[TrialResult]:
     from swim_twin.experimenter import ExperimenterClient
     from swim_twin.rig import TwinRig
 
-    from .evaluate import _marker
+    from swim_deploy.evaluate import _marker
 
     if cfg.task not in ("packing", "reaching", "grasping"):
         raise TrialsError(f"--task: unknown task {cfg.task!r}")
@@ -205,7 +208,7 @@ def run_trials(cfg: TrialsConfig, progress: bool = True) -> list[TrialResult]:
     from swim_flow.dataflow import load as load_dataflow
 
     load_dataflow(cfg.dataflow)  # refuses a bad dataflow with every problem named
-    flow = yaml.safe_load(Path(cfg.dataflow).read_text())
+    flow = safe_yaml.load(cfg.dataflow)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -359,7 +362,7 @@ def table_of(dirs: list[str]) -> str:
     for d in dirs:
         res = load_results(d)
         first = Path(d) / f"trial-{res[0].index:02d}.yaml"
-        flow = yaml.safe_load(first.read_text())
+        flow = safe_yaml.load(first)
         task = res[0].condition_id.split("-")[0]
         groups.append((deployment_name(flow), task, _flow_latency(flow), res))
     return summary_table(groups)

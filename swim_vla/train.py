@@ -21,6 +21,8 @@ import torch
 import torch.distributed as dist
 from torch.utils.data import DataLoader, DistributedSampler, RandomSampler
 
+from swim_flow.errors import UserError
+
 from .checkpoint import load_model, load_optimizer, read_checkpoint, save_checkpoint
 from .configuration_swim_vla import SwimVLAConfig
 from .modeling_swim_vla import SwimVLAModel
@@ -124,9 +126,9 @@ def train(cfg: SwimVLAConfig, out_dir: str | Path, dataset: Any = None, data_dir
     if ckpt is not None:
         c_cfg, meta, _ = read_checkpoint(ckpt, ("training",))
         if c_cfg.to_dict() != cfg.to_dict():
-            raise ValueError(f"--resume: config differs from the one in {ckpt}")
+            raise UserError(f"--resume: config differs from the one in {ckpt}")
         if meta["dataset_fingerprint"] != fingerprint:
-            raise ValueError(f"--resume: dataset fingerprint {fingerprint} != {meta['dataset_fingerprint']} in {ckpt}")
+            raise UserError(f"--resume: dataset fingerprint {fingerprint} != {meta['dataset_fingerprint']} in {ckpt}")
         loaded, _, _ = load_model(ckpt, ("training",))
         model.load_state_dict(loaded.state_dict())
         load_optimizer(ckpt, opt)

@@ -22,7 +22,7 @@ import pytest
 import yaml
 
 from spirob.sampling import get_condition
-from swim_deploy.trials import trial_flow
+from swim_twin.trials import trial_flow
 from swim_flow.rrd import rows, topic_counts
 from swim_flow.transport import free_port
 from swim_hardware.can_zenoh import ZenohCanBus

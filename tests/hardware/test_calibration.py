@@ -356,13 +356,18 @@ def test_load_errors_for_missing_and_corrupt_files(tmp_path):
         Calibration.load(tmp_path / "nothere.yaml")
     bad = tmp_path / "bad.yaml"
     bad.write_text("camera_matrix: [1, 2\nrms_px: :\n")
-    with pytest.raises(CalibrationError, match=r"(?s)bad\.yaml: not a valid YAML file: .*bad\.yaml\", line 1"):
+    with pytest.raises(CalibrationError, match=r"bad\.yaml:2: invalid YAML"):
         Calibration.load(bad)
     bad.write_text("- just\n- a list\n")
     with pytest.raises(CalibrationError, match=r"bad\.yaml: expected a mapping"):
         Calibration.load(bad)
     bad.write_bytes(b"\xff\xfe\x00garbage")
-    with pytest.raises(CalibrationError, match=r"bad\.yaml: not a valid YAML file"):
+    with pytest.raises(CalibrationError, match=r"bad\.yaml.*not UTF-8"):
+        Calibration.load(bad)
+    laughs = "a: &a [x, x, x, x, x, x, x, x, x, x]\n" + "".join(
+        f"{chr(98 + i)}: &{chr(98 + i)} [{', '.join(['*' + chr(97 + i)] * 10)}]\n" for i in range(8))
+    bad.write_text(laughs)
+    with pytest.raises(CalibrationError, match=r"bad\.yaml"):
         Calibration.load(bad)
 
 
