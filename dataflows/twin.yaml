@@ -17,6 +17,7 @@ nodes:
       can_listen: true
       camera_port: 18554
       experimenter_port: 18555
+      fps: 20                     # the C920 runs at 30 fps; 2 cores sustain 20 with 2x headroom (benchmarks/twin.py)
     inputs:
       tick: timer/hz/10
 recording:

@@ -61,7 +61,7 @@ class TrialsConfig:
     start: int = 0
     seed: int = 0
     timeout_s: float = 180.0
-    fps: float | None = None
+    fps: float | None = 20.0  # 2 cores sustain 20 Hz with 2x headroom (benchmarks/twin.py); the C920 does 30
     extra_sets: list[str] = field(default_factory=list)
 
 

@@ -22,6 +22,8 @@ def register(subparsers) -> None:
                    help="emulated extra policy latency per query (the paper's 7B model: ~700); default: the dataflow's")
     p.add_argument("--seed", type=int, default=0, help="hand-placement seed of the first trial")
     p.add_argument("--timeout", type=float, default=180.0, help="seconds allowed per trial")
+    p.add_argument("--fps", type=float, default=20.0,
+                   help="twin camera rate (default 20: what 2 cores sustain with 2x headroom; the camera model does 30)")
     p.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE",
                    help="extra parameter override for every trial's dataflow (e.g. policy.checkpoint=DIR)")
     p.add_argument("--table", nargs="+", metavar="DIR", help="print the combined table of these trials directories")
@@ -54,7 +56,7 @@ def _run(args: argparse.Namespace) -> int:
     out = args.out or str(Path("runs/trials") / (Path(args.dataflow).stem + f"-{args.task}" + (
         f"-{args.extra_latency_ms:.0f}ms" if args.extra_latency_ms is not None else "")))
     cfg = TrialsConfig(args.dataflow, args.task, args.n, out, args.extra_latency_ms, start=args.start,
-                       seed=args.seed, timeout_s=args.timeout, extra_sets=args.set)
+                       seed=args.seed, timeout_s=args.timeout, fps=args.fps, extra_sets=args.set)
     results = run_trials(cfg, progress=not args.no_progress)
     print((Path(out) / "summary.md").read_text(), end="")
     ok = sum(r.success for r in results)
