@@ -195,3 +195,25 @@ def load_optimizer(ckpt_dir: str | Path, opt: torch.optim.Optimizer) -> None:
     opt.load_state_dict({"state": state, "param_groups": oj["param_groups"]})
     if "rng.torch" in tensors:
         torch.set_rng_state(tensors["rng.torch"])
+
+
+def export_checkpoint(src: str | Path, out_dir: str | Path, dtype: str = "float16",
+                      note: Optional[dict[str, Any]] = None) -> Path:
+    """Copy a deployable/diagnostics checkpoint with its weights stored as ``dtype`` (e.g. to ship it).
+
+    The model still runs in float32: ``load_model`` casts on load. ``meta.extra.export`` records
+    the source, the storage dtype and ``note`` (e.g. the command that trained it).
+    """
+    if dtype not in ("float16", "bfloat16", "float32"):
+        raise CheckpointError(f"export dtype must be float16, bfloat16 or float32, got {dtype!r}")
+    cfg, meta, tensors = read_checkpoint(src, ("deployable", "diagnostics"))
+    want = getattr(torch, dtype)
+    tensors = {k: (v.to(want) if v.is_floating_point() else v).contiguous() for k, v in tensors.items()}
+    meta = dict(meta)
+    meta["extra"] = {**meta.get("extra", {}), "export": {"from": str(src), "storage_dtype": dtype, **(note or {})}}
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    save_file(tensors, str(out / WEIGHTS))
+    (out / CONFIG).write_text(cfg.to_json())
+    (out / META).write_text(json.dumps(meta, indent=2))
+    return out

@@ -252,3 +252,21 @@ def test_frozen_minilm_text_is_cached_and_frozen():
     near = m.text.features("touch the red block")
     cos = lambda a, b: torch.nn.functional.cosine_similarity(a.mean(0), b.mean(0), dim=0)
     assert cos(f1, near) > cos(f1, far)  # real pretrained embeddings, not random
+
+
+def test_fp16_export_halves_the_file_and_predicts_like_the_original(tmp_path):
+    from swim_vla.checkpoint import export_checkpoint
+
+    model, norms, ds, d = _saved_policy(tmp_path, kind="diagnostics")
+    out = export_checkpoint(d, tmp_path / "fp16", note={"command": "swim-flow train ..."})
+    assert (out / "model.safetensors").stat().st_size < 0.6 * (d / "model.safetensors").stat().st_size
+    a, b = Policy.load(d), Policy.load(out)
+    assert b.meta["extra"]["export"]["storage_dtype"] == "float16"
+    it = ds[1]
+    oa = a.predict(it["image"], it["instruction"], it["tendons"], seed=2)
+    ob = b.predict(it["image"], it["instruction"], it["tendons"], seed=2)
+    scale = float(np.abs(oa.commands).max()) + 1e-6
+    assert np.abs(oa.commands - ob.commands).max() < 0.02 * scale
+    assert np.abs(oa.anchors - ob.anchors).max() < 0.01
+    with pytest.raises(CheckpointError, match="export dtype"):
+        export_checkpoint(d, tmp_path / "x", dtype="int8")
