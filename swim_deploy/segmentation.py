@@ -454,10 +454,10 @@ def _describe(soft: np.ndarray, x0: int, y0: int, colour: Colour, border: bool,
 #: Decision thresholds of ``classify``, each at the geometric mean of the closest values of the
 #: two classes it separates, measured on the *training* conditions (132 reaching/grasping scenes,
 #: ~500 objects) laid out on the twin (640x480, JPEG q80, ~1.5 mm/px): the outline's 5th radial
-#: harmonic is >= 0.160 for stars, <= 0.026 for the rest; the 6th is >= 0.036 for hexagons,
+#: harmonic is >= 0.205 for stars, <= 0.030 for the rest; the 6th is >= 0.038 for hexagons,
 #: <= 0.014 for cylinders (an ideal hexagon's is 0.058). The test conditions were not looked at.
-STAR_A5 = 0.065
-HEXAGON_A6 = 0.022
+STAR_A5 = 0.078
+HEXAGON_A6 = 0.023
 #: IoU lead of the box model over the best round model that counts as a sure box.
 BOX_IOU_SCALE = 0.05
 
