@@ -149,7 +149,7 @@ class Detection:
     confidence: float = 0.0  # of the shape class, in [0, 1] (see ``classify``)
     aspect: float = 1.0  # box: short / long side; 1.0 for the other shapes
     touches_border: bool = False  # the blob reaches the image border (the object may be cut off)
-    features: dict = field(default_factory=dict, repr=False)  # every model's IoU, harmonics a5, a6
+    features: dict[str, float] = field(default_factory=dict, repr=False)  # models' IoUs, harmonics a5, a6
 
     @property
     def name(self) -> str:
@@ -216,8 +216,8 @@ def yaw_error(a: float, b: float, shape: Shape) -> float:
     return min(d, period - d)
 
 
-def rectangle_fit(pts: np.ndarray) -> tuple[float, float, float, float]:
-    """Minimum-area rectangle: (long-axis yaw in [0, pi), long side, short side, centre unused=0).
+def rectangle_fit(pts: np.ndarray) -> tuple[float, float, float]:
+    """Minimum-area rectangle of an outline: (long-axis yaw in [0, pi), long side, short side).
 
     The angle is recomputed from the box corners, never read from ``minAreaRect``'s angle, whose
     range changed across OpenCV versions.
@@ -228,7 +228,7 @@ def rectangle_fit(pts: np.ndarray) -> tuple[float, float, float, float]:
     l1, l2 = float(np.hypot(*e1)), float(np.hypot(*e2))
     long_edge = e1 if l1 >= l2 else e2
     yaw = math.atan2(long_edge[1], long_edge[0]) % math.pi
-    return yaw, max(l1, l2), min(l1, l2), 0.0
+    return yaw, max(l1, l2), min(l1, l2)
 
 
 @dataclass(frozen=True)
@@ -261,7 +261,7 @@ def fit_shape(pts: np.ndarray, shape: Shape, area: float | None = None,
     if shape is Shape.CYLINDER:
         yaw = 0.0
     elif shape is Shape.RECTANGULAR_PRISM:
-        yaw, long_side, short_side, _ = rectangle_fit(pts)
+        yaw, long_side, short_side = rectangle_fit(pts)
         aspect = float(np.clip(short_side / max(long_side, 1e-12), 0.2, 1.0))
     else:
         k = 5 if shape is Shape.PENTAGRAM else 6
@@ -285,7 +285,7 @@ def _check_image(image: np.ndarray) -> None:
 _K3 = cv2.getStructuringElement(cv2.MORPH_RECT, (3, 3))
 
 
-def _open_by_reconstruction(mask: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
+def _open_by_reconstruction(mask: np.ndarray) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
     """Components of ``mask`` that survive a 3x3 opening, kept whole: (n, labels, stats, keep)."""
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     opened = cv2.morphologyEx(mask, cv2.MORPH_OPEN, _K3)
@@ -326,9 +326,9 @@ def segment(
             xa, ya = max(x0 - pad, 0), max(y0 - pad, 0)
             xb, yb = min(x0 + w + pad, width), min(y0 + hh + pad, height)
             comp = labels[ya:yb, xa:xb] == i
-            faces, blob_soft = _top_faces(comp, ycc[ya:yb, xa:xb].astype(np.float32), top_fraction, min_area_px)
-            # the whole blob (top and visible sides) of a single object: its base's parallax
-            blob = _outline(blob_soft, xa, ya) if len(faces) == 1 else None
+            faces = _top_faces(comp, ycc[ya:yb, xa:xb].astype(np.float32), top_fraction, min_area_px)
+            # the colour blob (top and visible sides) of a single object: its base's parallax
+            blob = _outline(comp.astype(np.float32), xa, ya) if len(faces) == 1 else None
             for soft in faces:
                 det = _describe(soft, xa, ya, th.colour, border, None if blob is None else blob[0])
                 if det is not None and det.area_px >= min_area_px:
@@ -337,8 +337,7 @@ def segment(
     return out
 
 
-def _top_faces(comp: np.ndarray, ycc: np.ndarray, top_fraction: float,
-               min_area_px: float) -> tuple[list[np.ndarray], np.ndarray]:
+def _top_faces(comp: np.ndarray, ycc: np.ndarray, top_fraction: float, min_area_px: float) -> list[np.ndarray]:
     """Soft top-face masks (one per top face) of one colour blob, in the blob's ROI.
 
     Coverage by the object is measured on the chroma plane, where a pixel's colour mixes linearly
@@ -360,7 +359,7 @@ def _top_faces(comp: np.ndarray, ycc: np.ndarray, top_fraction: float,
     f_col = np.clip((d @ axis) / max(float(axis @ axis), 1.0), 0.0, 1.0)
     core = comp & (f_col >= 0.8)
     if not core.any():
-        return [], comp.astype(np.float32)
+        return []
     y_top = float(np.percentile(y[core], 90))
     top = (core & (y >= top_fraction * y_top)).astype(np.uint8)
     top = cv2.morphologyEx(top, cv2.MORPH_CLOSE, _K3) & c8
@@ -380,7 +379,7 @@ def _top_faces(comp: np.ndarray, ycc: np.ndarray, top_fraction: float,
             continue
         near = cv2.dilate((tl == j).astype(np.uint8), _K3, iterations=2).astype(np.float32)
         out.append(soft * near)
-    return out, comp.astype(np.float32)
+    return out
 
 
 _PAD = 2  # zero border around an ROI before upsampling, so outlines close
