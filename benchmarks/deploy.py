@@ -1,6 +1,11 @@
 """Deployment figures, run by hand; one function per figure, ``--only NAME`` picks figures.
 
     MUJOCO_GL=egl .venv/bin/python benchmarks/deploy.py --only segmentation [--conditions N]
+    .venv/bin/python benchmarks/deploy.py --only planning --only latency --trials runs/trials/*
+
+planning / latency: read from ``swim-flow trials`` outputs: SWIM's planning time per trial against
+the execution time of the sequence it planned (target p95 <= 1/10), and the direct deployment's
+query latency as the dataflow saw it (compute + emulated extra, and the age of the queried frame).
 
 segmentation: every held-out test condition (50 packing, 50 reaching, 100 grasping) laid out on
 the physical twin (``TwinPlant.layout``: hand-placement error of the frozen twin config), its
@@ -243,8 +248,66 @@ def _print_segmentation(r: dict) -> None:
         print(f"  problem: {line}")
 
 
+def _trial_rows(dirs: list[str]) -> list[dict]:
+    rows = []
+    for d in dirs:
+        p = Path(d) / "results.jsonl"
+        if not p.is_file():
+            raise SystemExit(f"--trials {d}: no results.jsonl (run swim-flow trials first)")
+        rows += [json.loads(line) | {"dir": d} for line in p.read_text().splitlines() if line.strip()]
+    return rows
+
+
+def figure_planning(args: argparse.Namespace) -> dict:
+    """SWIM planning time per trial against the execution time it planned (target <= 1/10)."""
+    rows = [r for r in _trial_rows(args.trials or []) if r.get("planning_s") is not None]
+    if not rows:
+        print("planning: no SWIM trials given (--trials DIR of `swim-flow trials --dataflow dataflows/swim.yaml`)")
+        return {}
+    ratio = [r["planning_s"] / r["execution_s"] for r in rows if r.get("execution_s")]
+    out = {"trials": len(rows), "planning_s_p50": _pct([r["planning_s"] for r in rows], 50),
+           "planning_s_p95": _pct([r["planning_s"] for r in rows], 95),
+           "execution_s_p50": _pct([r["execution_s"] for r in rows if r.get("execution_s")], 50),
+           "ratio_p50": _pct(ratio, 50), "ratio_p95": _pct(ratio, 95), "ratio_max": max(ratio) if ratio else None}
+    ok = out["ratio_p95"] <= 0.1 if ratio else False
+    print(f"== SWIM planning time vs the execution time it plans ({out['trials']} trials)")
+    print(f"  planning p50 {out['planning_s_p50']:.2f} s (p95 {out['planning_s_p95']:.2f} s), execution p50 "
+          f"{out['execution_s_p50']:.1f} s; planning / execution p50 {out['ratio_p50']:.3f}, p95 "
+          f"{out['ratio_p95']:.3f}, max {out['ratio_max']:.3f}  target p95 <= 0.10 {'PASS' if ok else 'MISS'}")
+    return out
+
+
+def figure_latency(args: argparse.Namespace) -> dict:
+    """Direct query latency as the dataflow sees it: compute + emulated extra, and the image's age."""
+    from swim_flow.rrd import rows as rrd_rows
+
+    total, age, extra = [], [], []
+    for r in _trial_rows(args.trials or []):
+        if r.get("planning_s") is not None or not Path(r["recording"]).is_file():
+            continue  # SWIM trials, or a recording that is gone
+        for _, v in rrd_rows(r["recording"], "policy/latency", "Scalars:scalars"):
+            total.append(v[2])
+            extra.append(v[1])
+            age.append(v[3])
+    if not total:
+        print("latency: no direct trials given (--trials DIR of `swim-flow trials --dataflow dataflows/direct.yaml`)")
+        return {}
+    out = {"queries": len(total), "total_ms_p50": _pct(total, 50), "total_ms_p99": _pct(total, 99),
+           "extra_ms_p50": _pct(extra, 50), "image_age_ms_p50": _pct(age, 50), "image_age_ms_p99": _pct(age, 99),
+           "seen_ms_p50": _pct([a + t for a, t in zip(age, total)], 50),
+           "seen_ms_p99": _pct([a + t for a, t in zip(age, total)], 99)}
+    print(f"== direct query latency as the dataflow sees it ({out['queries']} queries)")
+    print(f"  query (compute + extra {out['extra_ms_p50']:.0f} ms) p50 {out['total_ms_p50']:.1f} / p99 "
+          f"{out['total_ms_p99']:.1f} ms; image age at the query p50 {out['image_age_ms_p50']:.1f} / p99 "
+          f"{out['image_age_ms_p99']:.1f} ms; frame captured -> chunk out p50 {out['seen_ms_p50']:.1f} / p99 "
+          f"{out['seen_ms_p99']:.1f} ms")
+    return out
+
+
 FIGURES: dict[str, Callable[[argparse.Namespace], dict]] = {
     "segmentation": figure_segmentation,
+    "planning": figure_planning,
+    "latency": figure_latency,
 }
 
 
@@ -256,6 +319,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="conditions to lay out (default test; design choices are checked on train)")
     ap.add_argument("--calibration", default=str(CALIBRATION), help="calibration YAML (made on the twin if missing)")
     ap.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
+    ap.add_argument("--trials", nargs="+", metavar="DIR",
+                    help="`swim-flow trials` output directories for the planning and latency figures")
     args = ap.parse_args(argv)
     out = {}
     for name in args.only or list(FIGURES):
