@@ -34,6 +34,10 @@ FIELDS = ["step", "lr", "loss", "action_loss", "vsp_loss", "vsp_px", "samples_pe
 KEEP_CHECKPOINTS = 2
 
 
+class ResumeError(UserError, ValueError):
+    """``--resume`` onto a run whose config or dataset differs."""
+
+
 def collate(items: list[dict]) -> dict[str, Any]:
     """Stack contract items; images stay uint8 (the model preprocesses them)."""
     return {
@@ -126,9 +130,9 @@ def train(cfg: SwimVLAConfig, out_dir: str | Path, dataset: Any = None, data_dir
     if ckpt is not None:
         c_cfg, meta, _ = read_checkpoint(ckpt, ("training",))
         if c_cfg.to_dict() != cfg.to_dict():
-            raise UserError(f"--resume: config differs from the one in {ckpt}")
+            raise ResumeError(f"--resume: config differs from the one in {ckpt}")
         if meta["dataset_fingerprint"] != fingerprint:
-            raise UserError(f"--resume: dataset fingerprint {fingerprint} != {meta['dataset_fingerprint']} in {ckpt}")
+            raise ResumeError(f"--resume: dataset fingerprint {fingerprint} != {meta['dataset_fingerprint']} in {ckpt}")
         loaded, _, _ = load_model(ckpt, ("training",))
         model.load_state_dict(loaded.state_dict())
         load_optimizer(ckpt, opt)

@@ -197,7 +197,7 @@ def test_checkpoint_validation(tmp_path):
     (d / "meta.json").write_text(json.dumps(meta))
     with pytest.raises(CheckpointError, match="format"):
         Policy.load(d)
-    with pytest.raises(CheckpointError, match="missing"):
+    with pytest.raises(CheckpointError, match="no such checkpoint directory"):
         Policy.load(tmp_path / "nope")
     # shape mismatch between config and weights
     _, _, _, d2 = _saved_policy(tmp_path / "b")
