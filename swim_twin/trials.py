@@ -23,7 +23,6 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -356,8 +355,6 @@ def load_results(out_dir: str | Path) -> list[TrialResult]:
 
 def table_of(dirs: list[str]) -> str:
     """The combined table of several trials directories (each knows its dataflow and task)."""
-    import yaml
-
     groups = []
     for d in dirs:
         res = load_results(d)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from swim_deploy.cli import _positive
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -29,16 +31,6 @@ def register(subparsers) -> None:
     p.add_argument("--table", nargs="+", metavar="DIR", help="print the combined table of these trials directories")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_run)
-
-
-def _positive(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -24,14 +24,12 @@ import yaml
 from spirob.sampling import get_condition
 from swim_twin.trials import trial_flow
 from swim_flow.rrd import rows, topic_counts
-from swim_flow.transport import free_port
-from swim_hardware.can_zenoh import ZenohCanBus
 from swim_hardware.odrive.protocol import AxisState
-from swim_twin.config import load
-from swim_twin.rig import TwinRig
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "policy"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "twin"))
 from policy_helpers import tiny_config  # noqa: E402
+from twin_helpers import node_pid, running_rig, wait_until  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 SWIM_FLOW = Path(sys.executable).with_name("swim-flow")
@@ -54,14 +52,8 @@ def checkpoint(tmp_path_factory) -> Path:
 
 @pytest.fixture
 def rig():
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    bus = ZenohCanBus(channel="twin", endpoint=endpoint, listen=True)
-    r = TwinRig(load(), bus, fps=15)
-    r.start(get_condition("grasping", "test", CONDITION), placement_seed=CONDITION)
-    r.urls = {"camera": r.camera_url, "can": endpoint}
-    yield r
-    r.close()
-    bus.shutdown()
+    with running_rig("grasping", CONDITION, fps=15, placement_seed=CONDITION) as r:
+        yield r
 
 
 def _flow(tmp_path: Path, name: str, rig, checkpoint: Path, **params) -> Path:
@@ -100,24 +92,7 @@ class Run:
         return "".join(self.lines)
 
     def pid_of(self, node_id: str) -> int | None:
-        for d in os.listdir("/proc"):
-            if d.isdigit():
-                try:
-                    env = open(f"/proc/{d}/environ", "rb").read()
-                except OSError:
-                    continue
-                if self.run_id.encode() in env and f'"node_id": "{node_id}"'.encode() in env:
-                    return int(d)
-        return None
-
-
-def wait_until(pred, timeout: float, step: float = 0.005) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(step)
-    return pred()
+        return node_pid(self.run_id, node_id)
 
 
 def _idle(rig) -> bool:

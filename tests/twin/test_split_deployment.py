@@ -9,8 +9,6 @@ robot PC's own launcher goes — and the surviving launcher reports the lost hos
 
 from __future__ import annotations
 
-import os
-import signal
 import subprocess
 import sys
 import textwrap
@@ -21,12 +19,9 @@ from pathlib import Path
 
 import pytest
 
-from spirob.sampling import get_condition
 from swim_flow.transport import free_port
-from swim_hardware.can_zenoh import ZenohCanBus
 from swim_hardware.odrive.protocol import AxisState
-from swim_twin.config import load
-from swim_twin.rig import TwinRig
+from twin_helpers import running_rig, wait_until
 
 pytestmark = pytest.mark.timeout(120)
 ROOT = Path(__file__).resolve().parents[2]
@@ -49,14 +44,8 @@ def run(node, params):
 
 @pytest.fixture
 def rig():
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    bus = ZenohCanBus(channel="twin", endpoint=endpoint, listen=True)
-    r = TwinRig(load(), bus, fps=10)
-    r.start(get_condition("reaching", "test", 2))
-    r.endpoint = endpoint
-    yield r
-    r.close()
-    bus.shutdown()
+    with running_rig("reaching", 2, fps=10) as r:
+        yield r
 
 
 class Host:
@@ -79,15 +68,6 @@ class Host:
     @property
     def text(self) -> str:
         return "".join(ln for _, ln in self.lines)
-
-
-def wait_until(pred, timeout: float) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.005)
-    return pred()
 
 
 @pytest.mark.parametrize("victim", ["gpu-host", "robot-pc"])

@@ -14,20 +14,16 @@ import textwrap
 import threading
 import time
 import uuid
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from spirob.sampling import get_condition
-from swim_flow.transport import free_port
 from swim_hardware.camera import FrameGrabber
-from swim_hardware.can_zenoh import ZenohCanBus
 from swim_hardware.odrive.protocol import AxisState
-from swim_twin.config import load
 from swim_twin.experimenter import ExperimenterClient, ExperimenterError
-from swim_twin.rig import TwinRig
+from twin_helpers import node_pid, running_rig, wait_until
 
 pytestmark = pytest.mark.timeout(120)
 ROOT = Path(__file__).resolve().parents[2]
@@ -37,23 +33,8 @@ WATCHDOG = 0.3
 
 @pytest.fixture
 def rig():
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    bus = ZenohCanBus(channel="twin", endpoint=endpoint, listen=True)
-    r = TwinRig(load(), bus, fps=15, watchdog_timeout=WATCHDOG)
-    r.start(get_condition("grasping", "test", 58), placement_seed=1)
-    r.endpoint = endpoint
-    yield r
-    r.close()
-    bus.shutdown()
-
-
-def wait_until(pred, timeout: float, step: float = 0.01) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(step)
-    return pred()
+    with running_rig("grasping", 58, fps=15, placement_seed=1, watchdog_timeout=WATCHDOG) as r:
+        yield r
 
 
 def test_experimenter_channel_lays_out_resets_places_the_board_and_judges(rig):
@@ -151,20 +132,6 @@ def _flow(tmp_path: Path, rig, rows: list[list[float]]) -> Path:
     return flow
 
 
-def _node_pid(run_id: str, node_id: str) -> int | None:
-    import os
-
-    for d in os.listdir("/proc"):
-        if d.isdigit():
-            try:
-                env = open(f"/proc/{d}/environ", "rb").read()
-            except OSError:
-                continue
-            if run_id.encode() in env and f'"node_id": "{node_id}"'.encode() in env:
-                return int(d)
-    return None
-
-
 def _launch(flow: Path, run_id: str, tmp_path: Path) -> tuple[subprocess.Popen, list[str]]:
     proc = subprocess.Popen([str(SWIM_FLOW), "run", str(flow), "--run-id", run_id, "--record",
                              str(tmp_path / "run.rrd"), "--summary", str(tmp_path / "summary.json")],
@@ -183,7 +150,7 @@ def test_killing_the_motor_process_lets_the_twins_watchdog_zero_the_torque(rig, 
     proc, lines = _launch(_flow(tmp_path, rig, [[0.04, 0.0]] * 200), run_id, tmp_path)
     try:
         assert wait_until(lambda: _pulling(rig), 30.0), "".join(lines)
-        pid = _node_pid(run_id, "motors")
+        pid = node_pid(run_id, "motors")
         assert pid is not None
         import os
 
