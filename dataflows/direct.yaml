@@ -34,6 +34,7 @@ nodes:
       trigger: motors/played
   - id: motors
     node: can_motor
+    nice: -5                      # the 10 Hz control loop keeps its ticks (and the 0.3 s watchdog fed) under load
     params: {home_lengths: [0.40248445, 0.40248445], play: 8, on_empty: hold, finish_when_done: true, settle_s: 1.0}
     inputs: {tick: timer/hz/10, commands: policy/chunk}
     finishes_run: true

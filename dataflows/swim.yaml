@@ -37,6 +37,7 @@ nodes:
     inputs: {request: virtual_world/request}
   - id: motors
     node: can_motor
+    nice: -5                      # the 10 Hz control loop keeps its ticks (and the 0.3 s watchdog fed) under load
     params: {home_lengths: [0.40248445, 0.40248445], finish_when_done: true, settle_s: 1.0}
     inputs: {tick: timer/hz/10, commands: virtual_world/sequence}
     finishes_run: true

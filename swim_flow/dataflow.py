@@ -82,6 +82,8 @@ DATAFLOW_SCHEMA: dict[str, Any] = {
                 "env": {"type": "object", "additionalProperties": {"type": ["string", "number", "boolean"]}},
                 "restart": {"$ref": "#/$defs/restart"},
                 "finishes_run": {"type": "boolean", "description": "The run ends when all such nodes are done."},
+                "nice": {"type": "integer", "minimum": -20, "maximum": 19,
+                         "description": "Scheduling niceness of the node's process (negative: more CPU under load, e.g. a control loop; needs CAP_SYS_NICE, else a warning)."},
             },
         },
         "input": {
@@ -167,6 +169,7 @@ class NodeConfig:
     env: dict[str, str]
     restart: RestartPolicy
     finishes_run: bool
+    nice: int = 0
     line: int | None = None
 
 
@@ -446,7 +449,8 @@ def _node_config(nraw: dict, i: int, base: Path, add, lines) -> NodeConfig:
     env = {str(k): str(v) for k, v in (nraw.get("env") or {}).items()} if isinstance(nraw.get("env"), dict) else {}
     return NodeConfig(id=nid, node=str(node_name), ref=ref, spec=spec, params=dict(params) if isinstance(params, dict) else {},
                       inputs=inputs, outputs=outputs, env=env, restart=restart,
-                      finishes_run=bool(nraw.get("finishes_run", False)), line=lines.get(("nodes", i)))
+                      finishes_run=bool(nraw.get("finishes_run", False)), line=lines.get(("nodes", i)),
+                      nice=nraw.get("nice", 0) if isinstance(nraw.get("nice", 0), int) else 0)
 
 
 def _apply_overrides(data: dict, overrides: list[str], problems: list[Problem], fname: str) -> None:

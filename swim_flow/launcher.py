@@ -247,7 +247,7 @@ class Launcher:
             "outputs": n.outputs, "zenoh": self._zenoh_child_cfg(), "wait_for": wait_for,
             "congestion_control": self.df.zenoh.congestion_control,
             "incarnation": self.procs[nid].restarts, "launcher_pid": os.getpid(),
-            "ready_timeout_s": self.df.stop.ready_timeout_s,
+            "ready_timeout_s": self.df.stop.ready_timeout_s, "nice": n.nice,
         }
 
     def _start_node(self, nid: str) -> None:

@@ -353,6 +353,16 @@ def _sigterm(signum: int, frame: Any) -> None:
     raise SystemExit(143)
 
 
+def _set_nice(nice: int) -> None:
+    """Apply the node's ``nice`` (a control loop keeps its 10 Hz under load); warn if not allowed."""
+    if not nice:
+        return
+    try:
+        os.nice(nice)
+    except OSError as exc:  # lowering niceness needs CAP_SYS_NICE
+        log.warning("cannot set nice %d (%s); running at the default priority", nice, exc.strerror)
+
+
 def main() -> None:
     """Entry of a node process: ``python -m swim_flow._node_main`` (spec in $SWIM_FLOW_NODE)."""
     import json
@@ -370,6 +380,7 @@ def main() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the launcher owns Ctrl-C
     logging.basicConfig(level=cfg.get("log_level", "INFO"), stream=sys.stderr,
                         format="%(levelname)s %(name)s: %(message)s")
+    _set_nice(int(cfg.get("nice") or 0))
     ref = registry.NodeRef(module=cfg.get("module"), file=cfg.get("file"))
     spec, mod = registry.load_spec(ref)
     params, errors = build_params(spec.params, cfg.get("params", {}))

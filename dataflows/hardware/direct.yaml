@@ -22,6 +22,7 @@ nodes:
       trigger: motors/played
   - id: motors
     node: can_motor
+    nice: -5                      # the 10 Hz control loop keeps its ticks (and the 0.3 s watchdog fed) under load
     params:
       interface: socketcan
       channel: can0
