@@ -158,7 +158,8 @@ def append_referee(rrd: Path, verdict: dict, truth: list, recording_id: str, kin
     rec.send_chunks(list(RrdReader(rrd).stream()))
     for t_ns, backbone, torque in truth:
         rec.set_time("wall_time", timestamp=np.datetime64(t_ns, "ns"))
-        rec.log("/referee/backbone", rr.LineStrips2D([backbone]))
+        # drawn as the camera shows the table: image right = -y, image up = +x (view y grows down)
+        rec.log("/referee/backbone", rr.LineStrips2D([np.column_stack([-backbone[:, 1], -backbone[:, 0]])]))
         rec.log("/referee/applied_torque", rr.Scalars(torque))
     rec.set_time("wall_time", timestamp=np.datetime64(time.time_ns(), "ns"))
     rec.log("/referee/verdict", rr.TextDocument(json.dumps(verdict, indent=1)))
