@@ -69,12 +69,16 @@ def deployment_blueprint(kind: str):
     return rrb.Blueprint(rrb.Horizontal(*views), rrb.TimePanel(state="collapsed"), collapse_panels=True)
 
 
-def comparison_blueprint(kinds: dict[str, str]):
-    """Two runs side by side (``prefix -> kind``), each in its own column group."""
+def comparison_blueprint(kinds: dict[str, str], timeline: str | None = None):
+    """Two runs side by side (``prefix -> kind``), each in its own column group; ``timeline``
+    (e.g. ``trial_time``, both runs from 0) is the one the time panel starts on."""
     import rerun.blueprint as rrb
 
     cols = []
     for prefix, kind in kinds.items():
         views = swim_views(rrb, "/" + prefix) if kind == "swim" else direct_views(rrb, "/" + prefix)
         cols.append(rrb.Vertical(rrb.Horizontal(*views), name=prefix))
-    return rrb.Blueprint(rrb.Horizontal(*cols), collapse_panels=True)
+    parts = [rrb.Horizontal(*cols)]
+    if timeline:
+        parts.append(rrb.TimePanel(timeline=timeline, state="collapsed"))
+    return rrb.Blueprint(*parts, collapse_panels=True)

@@ -1,4 +1,4 @@
-"""``swim-flow`` command line: validate, run, nodes, graph, schema, plus plugin command groups.
+"""``swim-flow`` command line: validate, run, nodes, graph, schema, view, plus plugin command groups.
 
 Plugins register through the entry-point group ``swim_flow.commands``; each value is a
 ``register(subparsers)`` callable. A plugin that fails to import does not break the other
@@ -224,6 +224,10 @@ def build_parser() -> tuple[argparse.ArgumentParser, list[tuple[str, str]]]:
                        description="Print or write the JSON Schema of dataflow YAML files.")
     p.add_argument("--output", "-o", metavar="PATH")
     p.set_defaults(func=cmd_schema)
+
+    from . import viewer
+
+    viewer.register(sub)  # swim-flow view FILE.rrd ...: the web viewer on 127.0.0.1
 
     failures = _load_plugins(sub)
     return parser, failures
