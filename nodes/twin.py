@@ -41,7 +41,8 @@ SPEC = NodeSpec(
     inputs={"tick": Port("publishing rate of truth/status (e.g. timer/hz/10)", timer=True)},
     outputs={
         "referee": Port("the referee's verdict at the end of the run (recording only)", (Record,)),
-        "truth": Port("true backbone in the table frame (recording only)", (Points2D,)),
+        "truth": Port("true backbone, m, laid out as the camera shows the table: (-y, -x) (recording only)",
+                      (Points2D,)),
         "status": Port("plant, camera and CAN statistics (~1 Hz)", (Record,)),
     },
 )
@@ -60,6 +61,7 @@ def run(node, params: Params) -> None:
     import time
 
     import can
+    import numpy as np
 
     from swim_hardware.can_zenoh import resolve_endpoint
     from swim_twin.config import DEFAULT_PATH, load
@@ -83,7 +85,9 @@ def run(node, params: Params) -> None:
                 raise RuntimeError(f"twin camera failed: {rig.camera_error!r}")
             if event.type == "INPUT" and event.id == "tick":
                 truth = rig.plant.truth()
-                node.send_output("truth", Points2D(truth["backbone"], frame="world"), sim_time=truth["time"])
+                bb = truth["backbone"]
+                node.send_output("truth", Points2D(np.column_stack([-bb[:, 1], -bb[:, 0]]), frame="world"),
+                                 sim_time=truth["time"])
                 if time.monotonic() - last_status >= 1.0:
                     last_status = time.monotonic()
                     node.send_output("status", Record(rig.stats(), schema="twin_status"))

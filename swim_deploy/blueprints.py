@@ -16,6 +16,20 @@ def _series(rrb, origin: str, name: str):
     return rrb.TimeSeriesView(origin=origin, name=name)
 
 
+def _referee_view(rrb, p: str):
+    """The true body shape over the camera window (metres, laid out as the camera shows the table):
+    the trials harness's ``/referee/backbone``, or the twin node's ``/twin/truth`` in a plain run."""
+    return rrb.Spatial2DView(origin=f"{p}/", name="true body shape (referee)",
+                             contents=[f"{p}/referee/backbone", f"{p}/twin/truth"],
+                             visual_bounds=rrb.VisualBounds2D(x_range=[-0.35, 0.35], y_range=[-0.525, 0.175]))
+
+
+def _verdict_view(rrb, p: str):
+    """The referee's verdict: appended by the trials harness, or published by the twin node at the end."""
+    return rrb.Tabs(rrb.TextDocumentView(origin=f"{p}/twin/referee", name="referee (twin)"),
+                    rrb.TextDocumentView(origin=f"{p}/referee/verdict", name="referee (trials)"))
+
+
 def swim_views(rrb, prefix: str = "") -> list[Any]:
     p = prefix
     return [
@@ -27,15 +41,14 @@ def swim_views(rrb, prefix: str = "") -> list[Any]:
         ),
         rrb.Vertical(
             rrb.Spatial2DView(origin=f"{p}/camera/frame", name="camera (robot executing U)"),
-            rrb.Spatial2DView(origin=f"{p}/referee", name="true body shape (referee)",
-                              contents=[f"{p}/referee/backbone"]),
+            _referee_view(rrb, p),
         ),
         rrb.Vertical(
             _series(rrb, f"{p}/motors/executed", "torque sent [N m]"),
             _series(rrb, f"{p}/virtual_world/executed", "U in the virtual world [N m]"),
             _series(rrb, f"{p}/motors/tendons", "tendon lengths [m]"),
             rrb.Horizontal(rrb.TextDocumentView(origin=f"{p}/virtual_world/plan", name="plan"),
-                           rrb.TextDocumentView(origin=f"{p}/referee/verdict", name="referee")),
+                           _verdict_view(rrb, p)),
         ),
     ]
 
@@ -49,16 +62,25 @@ def direct_views(rrb, prefix: str = "") -> list[Any]:
                               contents=[f"{p}/policy/view", f"{p}/policy/anchors"]),
         ),
         rrb.Vertical(
-            rrb.Spatial2DView(origin=f"{p}/referee", name="true body shape (referee)",
-                              contents=[f"{p}/referee/backbone"]),
+            _referee_view(rrb, p),
             _series(rrb, f"{p}/policy/latency", "policy latency [ms]"),
         ),
         rrb.Vertical(
             _series(rrb, f"{p}/motors/executed", "torque sent [N m]"),
             _series(rrb, f"{p}/motors/tendons", "tendon lengths [m]"),
-            rrb.TextDocumentView(origin=f"{p}/referee/verdict", name="referee"),
+            _verdict_view(rrb, p),
         ),
     ]
+
+
+def swim_blueprint():
+    """The SWIM recording's layout (``recording: {blueprint: swim_deploy.blueprints:swim_blueprint}``)."""
+    return deployment_blueprint("swim")
+
+
+def direct_blueprint():
+    """The direct recording's layout (``recording: {blueprint: swim_deploy.blueprints:direct_blueprint}``)."""
+    return deployment_blueprint("direct")
 
 
 def deployment_blueprint(kind: str):

@@ -57,6 +57,8 @@ DATAFLOW_SCHEMA: dict[str, Any] = {
                 "enabled": {"type": "boolean"},
                 "path": {"type": "string", "description": "Output .rrd (default <dir>/<name>-<timestamp>.rrd)."},
                 "dir": {"type": "string"},
+                "blueprint": {"type": "string", "pattern": r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$",
+                              "description": "module:function returning the recording's Rerun blueprint (default: one view per topic)."},
                 "jpeg_quality": {"type": "integer", "minimum": 0, "maximum": 100,
                                  "description": "Record RGB images as JPEG of this quality (0 = raw pixels, the default)."},
             },
@@ -188,6 +190,7 @@ class ZenohSettings:
 class RecordingSettings:
     enabled: bool = True
     jpeg_quality: int = 0
+    blueprint: str | None = None
     path: str | None = None
     dir: str = "recordings"
 
@@ -317,6 +320,11 @@ def load(path: str | Path, overrides: list[str] | None = None) -> Dataflow:
             elif inp.output not in up.outputs:
                 add(p, f"input {port!r} names output {inp.output!r} of node {inp.node!r}, "
                        f"which has outputs: {', '.join(up.outputs) or 'none'}")
+    bp = (data.get("recording") or {}).get("blueprint") if isinstance(data.get("recording"), dict) else None
+    if isinstance(bp, str) and ":" in bp:
+        why = _blueprint_problem(bp, path.parent)
+        if why:
+            add(("recording", "blueprint"), why)
     if problems:
         raise DataflowError(problems)
     z = data.get("zenoh") or {}
@@ -327,6 +335,25 @@ def load(path: str | Path, overrides: list[str] | None = None) -> Dataflow:
         zenoh=ZenohSettings(**{k: v for k, v in z.items()}),
         recording=RecordingSettings(**r), stop=StopSettings(**{k: float(v) for k, v in s.items()}),
     )
+
+
+def _blueprint_problem(ref: str, base_dir: Path) -> str | None:
+    """Why ``module:function`` cannot serve as the recording's blueprint factory (None if it can).
+
+    The module is looked up as the recorder will: with the dataflow's folder on the path.
+    """
+    import importlib
+    import sys
+
+    mod, _, fn = ref.partition(":")
+    sys.path.insert(0, str(base_dir.resolve()))
+    try:
+        obj = getattr(importlib.import_module(mod), fn, None)
+    except Exception as exc:
+        return f"blueprint module {mod!r} cannot be imported: {type(exc).__name__}: {exc}"
+    finally:
+        sys.path.remove(str(base_dir.resolve()))
+    return None if callable(obj) else f"{mod!r} has no function {fn!r}"
 
 
 def _schema_problems(data: dict, add) -> None:

@@ -268,7 +268,7 @@ class Launcher:
                 decl = n.spec.outputs.get(o) if n.spec else None
                 topics.append({"node": n.id, "output": o, "types": [t.TYPE for t in decl.types] if decl else []})
         cfg = {"run_id": self.run_id, "path": str(self.recording_path), "topics": topics,
-               "jpeg_quality": self.df.recording.jpeg_quality,
+               "jpeg_quality": self.df.recording.jpeg_quality, "blueprint": self.df.recording.blueprint,
                "zenoh": self._zenoh_child_cfg(), "launcher_pid": os.getpid(), "dataflow": self.df.name,
                "nodes": [n.id for n in self.df.nodes], "tag": self.tag}
         self.recorder = self._popen(T.RECORDER_ID, "swim_flow.recorder", "SWIM_FLOW_RECORDER", cfg, {})

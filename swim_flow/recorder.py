@@ -36,6 +36,18 @@ VIEW_OF_TYPE = {"image": "image", "points2d": "points", "array": "series", "text
 BACKLOG_WARN = 1000
 
 
+def load_blueprint(ref: str) -> Any:
+    """Call the dataflow's ``module:function`` blueprint factory (the domain's layout of its views)."""
+    import importlib
+
+    mod, _, fn = ref.partition(":")
+    try:
+        return getattr(importlib.import_module(mod), fn)()
+    except Exception as exc:  # a bad factory must not cost the recording: fall back, loudly
+        log.warning("recording.blueprint %s failed (%s: %s); using one view per topic", ref, type(exc).__name__, exc)
+        return None
+
+
 class Recorder:
     def __init__(self, cfg: dict) -> None:
         import rerun as rr
@@ -50,6 +62,7 @@ class Recorder:
                 self.kinds[name] = VIEW_OF_TYPE[t["types"][0]]
         self.counts = {name: 0 for name in self.topics}
         self.jpeg_quality = int(cfg.get("jpeg_quality") or 0)
+        self.custom_blueprint = load_blueprint(cfg["blueprint"]) if cfg.get("blueprint") else None
         self.rejected = 0
         self.unrecorded = 0  # received, but still queued when the drain cap ran out
         self._backlog_warned = BACKLOG_WARN // 2  # warn at BACKLOG_WARN queued, then at each doubling
@@ -63,6 +76,8 @@ class Recorder:
     def blueprint(self) -> Any:
         import rerun.blueprint as rrb
 
+        if self.custom_blueprint is not None:
+            return self.custom_blueprint
         views: list[Any] = []
         for name, kind in sorted(self.kinds.items()):
             origin = "/" + name

@@ -40,3 +40,4 @@ stop:
   ready_timeout_s: 60
 recording:
   jpeg_quality: 80             # camera frames as JPEG in the recording (~20x smaller than raw)
+  blueprint: swim_deploy.blueprints:direct_blueprint # the direct layout (camera, policy view + anchors, latency, referee)

@@ -47,3 +47,4 @@ stop:
   ready_timeout_s: 60
 recording:
   jpeg_quality: 80             # camera frames as JPEG in the recording (~20x smaller than raw)
+  blueprint: swim_deploy.blueprints:swim_blueprint   # the SWIM layout (segmentation, virtual world + anchors, U, referee)
