@@ -1,0 +1,40 @@
+"""The checkpoint that ships with the repository loads and still does its job on held-out scenes."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+SHIPPED = ROOT / "checkpoints" / "swim_vla"
+
+
+def test_the_shipped_checkpoint_is_a_diagnostics_swim_vla_in_fp16():
+    from swim_vla.policy import Policy
+
+    policy = Policy.load(SHIPPED)
+    meta = policy.meta
+    assert meta["method"] == "SWIM-VLA" and meta["kind"] == "diagnostics" and policy.has_anchors
+    assert meta["dataset_fingerprint"] == "276fd74465bbe5ac"  # the 792-trajectory default dataset
+    assert meta["extra"]["export"]["storage_dtype"] == "float16"
+    assert (SHIPPED / "model.safetensors").stat().st_size < 15 * 2**20
+    out = policy.predict(np.full((256, 256, 3), 140, np.uint8), "grasp the green cylinder", [0.4025, 0.4025])
+    assert out.commands.shape == (15, 2) and np.isfinite(out.commands).all()
+    assert out.commands.min() >= -1e-6 and out.commands.max() <= 0.15 + 1e-6  # q01..q99 of pull-only torques
+
+
+def test_the_shipped_checkpoint_grasps_held_out_objects(tmp_path):
+    """A short held-out check: the first 4 grasping test conditions (all 4 succeed in the full
+    evaluation; a broken checkpoint grasps none). One success is required, not a rate."""
+    out = tmp_path / "eval"
+    r = subprocess.run([sys.executable, "-m", "swim_flow.cli", "eval", "--policy", str(SHIPPED), "--out", str(out),
+                        "--task", "grasping", "--conditions", "4", "--no-progress"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    rows = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+    assert len(rows) == 4
+    assert sum(row["success"] for row in rows) >= 1, [row["reason"] for row in rows]
