@@ -74,6 +74,10 @@ class TwinRig:
         self.plant = TwinPlant(cfg, scene_transform=lambda xml: insert_into_scene(xml, self.cam_spec))
         self.stream = MjpegServer(port=camera_port, quality=self.cam_spec.jpeg_quality)
         self.device = ODriveDevice(bus, list(node_ids), self.plant, watchdog_timeout=watchdog_timeout)
+        self.node_ids = list(node_ids)
+        self._referee_lock = threading.Lock()
+        self._final: dict | None = None
+        self._referee_epoch = 0
         self.bus = bus
         self.seed = seed
         self.camera_stats = CameraStats()
@@ -99,6 +103,7 @@ class TwinRig:
         self.camera_stats = CameraStats(started=time.monotonic())
         self._cam_thread = threading.Thread(target=self._camera_loop, name="twin-camera", daemon=True)
         self._cam_thread.start()
+        threading.Thread(target=self._referee_loop, name="twin-referee", daemon=True).start()
         return placed
 
     def close(self) -> None:
@@ -126,6 +131,7 @@ class TwinRig:
             placed = self.plant.layout(spec, placement_seed)
             self._apply_board()
             self._model_version += 1
+        self._new_trial()
         return placed
 
     def _apply_board(self) -> None:
@@ -144,6 +150,7 @@ class TwinRig:
         with self.plant.lock:
             self.plant.reset()
             self._apply_board()
+        self._new_trial()
         return {"ok": True}
 
     def _on_board(self, body: dict | None) -> dict:
@@ -156,9 +163,38 @@ class TwinRig:
         return {"ok": True, "pose": None if self._board is None else self._board.as_list()}
 
     def verdict(self) -> dict:
+        """The referee's verdict on the trial: the final configuration the robot was driven to.
+
+        Success is judged on the final robot configuration (the paper); here that is the last
+        moment any motor was still driven (closed loop), sampled at 10 Hz — the pose the robot
+        holds at the end of its commands, before the host idles the motors and the body relaxes.
+        With no driving since the layout/reset, the configuration now is judged.
+        """
+        with self._referee_lock:
+            final = self._final
+        return final if final is not None else {**self._judge(), "judged": "now (the robot was not driven)"}
+
+    def _judge(self) -> dict:
         v = self.plant.verdict()
         return {"success": bool(v.success), "task": v.task.value, "reason": v.reason, "metrics": v.metrics,
                 "condition_id": self.plant.spec.condition_id if self.plant.spec else None}
+
+    def _referee_loop(self) -> None:
+        from .odrive_device import AxisState
+
+        while self._running.is_set():
+            epoch = self._referee_epoch
+            if any(self.device.status(n).state is AxisState.CLOSED_LOOP_CONTROL for n in self.node_ids):
+                v = {**self._judge(), "judged": "at the end of driving", "time": time.time()}
+                with self._referee_lock:
+                    if self._referee_epoch == epoch:  # not a sample of the previous trial
+                        self._final = v
+            time.sleep(0.1)
+
+    def _new_trial(self) -> None:
+        with self._referee_lock:
+            self._final = None
+            self._referee_epoch += 1
 
     def stats(self) -> dict:
         return {"plant": self.plant.stats.as_dict(), "camera": self.camera_stats.as_dict(),

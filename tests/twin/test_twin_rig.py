@@ -191,3 +191,24 @@ def test_ctrl_c_while_playing_leaves_zero_torque_idle_axes_and_a_complete_record
         for out, n in node["out"].items():
             assert counts.get(f"{node_id}/{out}", 0) == n, (node_id, out, n, counts)
     assert summary["nodes"]["camera"]["out"]["frame"] > 5
+
+
+def test_the_referee_judges_the_pose_the_robot_was_driven_to_not_the_relaxed_one(rig, tmp_path):
+    ex = ExperimenterClient(rig.experimenter_url)
+    spec = get_condition("packing", "test", 0)  # "coil up towards the left"
+    ex.layout(spec, placement_seed=0)
+    assert ex.verdict()["judged"].startswith("now")  # not driven yet
+    run_id = f"t-{uuid.uuid4().hex[:10]}"
+    flow = _flow(tmp_path, rig, [[0.12, 0.0]] * 30).read_text().replace(
+        "can_log:", "finish_when_done: true, settle_s: 0.5, can_log:")
+    (tmp_path / "flow.yaml").write_text(flow)
+    proc, lines = _launch(tmp_path / "flow.yaml", run_id, tmp_path)
+    assert proc.wait(60) == 0, "".join(lines)
+    assert wait_until(lambda: rig.device.status(0).state is AxisState.IDLE, 2.0)
+    time.sleep(1.5)  # unpowered, the springs straighten the body again
+    v = ex.verdict()
+    assert v["judged"] == "at the end of driving" and v["success"], v
+    relaxed = rig.plant.verdict()
+    assert not relaxed.success and abs(relaxed.metrics["bend_deg"]) < abs(v["metrics"]["bend_deg"]) / 2, relaxed
+    ex.reset()  # a new trial forgets the last one's driven pose
+    assert ex.verdict()["judged"].startswith("now")
