@@ -152,6 +152,10 @@ class ODriveDevice:
     def _run(self) -> None:
         try:
             while not self._stop.is_set():
+                # the firmware takes every frame as it comes off the wire (an interrupt): frames
+                # that queued up while this thread was not scheduled feed the watchdog at their
+                # arrival time, before it is checked
+                self._drain()
                 now = time.monotonic()
                 with self._lock:
                     self._check_watchdogs(now)
@@ -160,11 +164,29 @@ class ODriveDevice:
                 msg = self.bus.recv(timeout=max(0.0, min(wake - time.monotonic(), 0.05)))
                 if msg is not None:
                     with self._lock:
-                        self._handle(msg, time.monotonic())
+                        self._handle(msg, self._arrival(msg))
         except Exception as exc:  # the bus went away (shut down) or a plant call failed
             if not self._stop.is_set():
                 self.crashed = exc
                 log.exception("ODrive device thread stopped: %s", exc)
+
+    def _drain(self) -> None:
+        while True:
+            msg = self.bus.recv(timeout=0.0)
+            if msg is None:
+                return
+            with self._lock:
+                self._handle(msg, self._arrival(msg))
+
+    @staticmethod
+    def _arrival(msg: Any) -> float:
+        """Monotonic time the frame reached this bus (its receive timestamp), never in the future."""
+        now = time.monotonic()
+        ts = getattr(msg, "timestamp", None)
+        if not ts:
+            return now
+        age = time.time() - float(ts)
+        return now - age if 0.0 <= age < 5.0 else now
 
     def _next_wake(self) -> float:
         times = list(self._next_hb.values()) + list(self._next_enc.values())
