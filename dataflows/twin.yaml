@@ -12,6 +12,7 @@ description: The physical twin rig (wall-clock MuJoCo SpiRob, MJPEG camera, ODri
 nodes:
   - id: twin
     node: twin
+    nice: -10                     # the twin is the physical world: a busy host must not slow it down
     params:
       can_endpoint: tcp/127.0.0.1:7450
       can_listen: true

@@ -208,6 +208,7 @@ def run_trials(cfg: TrialsConfig, progress: bool = True) -> list[TrialResult]:
     from swim_flow.dataflow import load as load_dataflow
 
     load_dataflow(cfg.dataflow)  # refuses a bad dataflow with every problem named
+    _physical_priority()
     flow = safe_yaml.load(cfg.dataflow)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -270,6 +271,23 @@ def run_trials(cfg: TrialsConfig, progress: bool = True) -> list[TrialResult]:
     (out / "summary.md").write_text(summary_table([(name, cfg.task, latency, results)]))
     plot_outcomes(results, out / "outcomes.png", f"{name} {cfg.task}")
     return results
+
+
+#: the twin stands for the physical world, which a busy host cannot slow down: its threads run
+#: ahead of the deployment's processes (whose motor loop itself runs at nice -5)
+TWIN_NICE = -10
+
+
+def _physical_priority() -> None:
+    import logging
+    import os
+
+    try:
+        os.nice(TWIN_NICE)
+    except OSError as exc:
+        logging.getLogger("swim_twin.trials").warning(
+            "cannot raise the twin's priority (%s): on a loaded machine its camera and controllers may stall",
+            exc.strerror)
 
 
 _ENV = None
