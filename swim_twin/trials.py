@@ -241,7 +241,8 @@ def run_trials(cfg: TrialsConfig, progress: bool = True) -> list[TrialResult]:
                 t0 = time.monotonic()
                 with TruthSampler(ex) as sampler:
                     try:
-                        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=cfg.timeout_s)
+                        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=cfg.timeout_s,
+                                              preexec_fn=_deployment_priority)
                         rc, log = proc.returncode, proc.stdout + proc.stderr
                     except subprocess.TimeoutExpired as exc:
                         rc, log = 124, f"trial timed out after {cfg.timeout_s:g} s\n{exc.stdout or ''}"
@@ -278,16 +279,28 @@ def run_trials(cfg: TrialsConfig, progress: bool = True) -> list[TrialResult]:
 TWIN_NICE = -10
 
 
+_BASE_NICE = 0
+
+
 def _physical_priority() -> None:
     import logging
     import os
 
+    global _BASE_NICE
+    _BASE_NICE = os.nice(0)
     try:
         os.nice(TWIN_NICE)
     except OSError as exc:
         logging.getLogger("swim_twin.trials").warning(
             "cannot raise the twin's priority (%s): on a loaded machine its camera and controllers may stall",
             exc.strerror)
+
+
+def _deployment_priority() -> None:
+    """In the deployment's process (before exec): back to the priority the harness started with."""
+    import os
+
+    os.setpriority(os.PRIO_PROCESS, 0, _BASE_NICE)
 
 
 _ENV = None
