@@ -297,10 +297,17 @@ def _physical_priority() -> None:
 
 
 def _deployment_priority() -> None:
-    """In the deployment's process (before exec): back to the priority the harness started with."""
+    """In the deployment's process (before exec): back to the priority the harness started with,
+    and terminated with the harness (a trial without its twin must not linger)."""
+    import ctypes
     import os
+    import signal
 
     os.setpriority(os.PRIO_PROCESS, 0, _BASE_NICE)
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM, 0, 0, 0)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
 
 
 _ENV = None
