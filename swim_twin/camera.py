@@ -250,6 +250,9 @@ def insert_into_scene(xml: str, spec: TwinCameraSpec, board: BoardPlacement | No
 
 
 # ----- rendering ------------------------------------------------------------------------------
+_MAPS: dict = {}
+
+
 class TwinCamera:
     """Renders what the twin's camera sees: HxWx3 uint8 RGB, distorted, exposed, noisy.
 
@@ -279,7 +282,10 @@ class TwinCamera:
         flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = False
         self._option = mujoco.MjvOption()
         self._option.flags[mujoco.mjtVisFlag.mjVIS_TENDON] = show_tendons
-        self._map1, self._map2 = self._maps(cv2)
+        key = (spec, self.canvas.width, self.canvas.height)
+        if key not in _MAPS:  # the lens maps depend on the spec only: one computation per process
+            _MAPS[key] = self._maps(cv2)
+        self._map1, self._map2 = _MAPS[key]
         gains = spec.exposure_gain * np.asarray(spec.white_balance, dtype=float)
         lut = np.clip(np.rint(np.arange(256)[:, None] * gains[None, :]), 0, 255).astype(np.uint8)
         self._lut = lut.reshape(256, 1, 3)

@@ -84,6 +84,7 @@ class TwinRig:
         self._cam_thread: threading.Thread | None = None
         self._running = threading.Event()
         self._model_version = 0
+        self._camera_version = -1  # the model version of the last frame published
         self.camera_error: BaseException | None = None
         self.experimenter = ExperimenterServer({
             ("GET", "/status"): lambda _: self.stats(),
@@ -131,7 +132,12 @@ class TwinRig:
             placed = self.plant.layout(spec, placement_seed)
             self._apply_board()
             self._model_version += 1
+            version = self._model_version
         self._new_trial()
+        if self._running.is_set():  # the person steps back once the camera shows the new layout
+            deadline = time.monotonic() + 10.0
+            while self._camera_version < version and time.monotonic() < deadline and self.camera_error is None:
+                time.sleep(0.01)
         return placed
 
     def _apply_board(self) -> None:
@@ -236,10 +242,14 @@ class TwinRig:
                 holder.append(cam)
                 data = mujoco.MjData(model)
             t0 = time.perf_counter()
-            self.plant.copy_state(data)
+            with self.plant.lock:  # the copy and the model it is for must match (a layout may intervene)
+                if version != self._model_version:
+                    continue
+                self.plant.copy_state(data)
             mujoco.mj_forward(model, data)
             frame = delay.push(cam.render(data))
             self.stream.publish(frame)
+            self._camera_version = version
             self.camera_stats.render_s += time.perf_counter() - t0
             self.camera_stats.frames += 1
             nxt += period
