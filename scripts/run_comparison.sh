@@ -1,24 +1,29 @@
 #!/usr/bin/env bash
 # The full physical comparison of docs/deploy.md: 3 tasks x N trials x both deployments, with the
-# policy's real latency and with 700 ms emulated (the paper's 7B model). SWIM and direct run side by
-# side (two twins, two streams), so both see the same machine load.
-#   scripts/run_comparison.sh [N=20] [LATENCIES="0 700"] [extra swim-flow trials args...]
+# policy's real latency and with 700 ms emulated (the paper's 7B model). By default one trial at a
+# time (a 2-core machine is overloaded by two: twin stalls and watchdog trips), SWIM and direct
+# alternating per task; PARALLEL=1 runs the two deployments side by side (two twins).
+#   [LATENCIES="0 700"] [PARALLEL=1] scripts/run_comparison.sh [N=20] [extra swim-flow trials args...]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 N="${1:-20}"; shift || true
 LATENCIES="${LATENCIES:-0 700}"
 SF=.venv/bin/swim-flow
 export MUJOCO_GL=egl
+mkdir -p runs/trials
+one() {  # deployment task latency
+    "$SF" trials --dataflow "dataflows/$1.yaml" --task "$2" --n "$N" --extra-latency-ms "$3" \
+        --out "runs/trials/$1-$2-${3}ms" --no-progress "${@:4}" \
+        > "runs/trials/$1-$2-${3}ms.out" 2>&1 || echo "[compare] $1 $2 ${3} ms failed"
+}
 for lat in $LATENCIES; do
-    for deployment in swim direct; do
-        (
-            for task in packing reaching grasping; do
-                "$SF" trials --dataflow "dataflows/$deployment.yaml" --task "$task" --n "$N" \
-                    --extra-latency-ms "$lat" --out "runs/trials/$deployment-$task-${lat}ms" --no-progress "$@" \
-                    > "runs/trials/$deployment-$task-${lat}ms.out" 2>&1 || echo "[compare] $deployment $task ${lat} ms failed"
-            done
-        ) &
+    for task in packing reaching grasping; do
+        if [ -n "${PARALLEL:-}" ]; then
+            one swim "$task" "$lat" "$@" & one direct "$task" "$lat" "$@" & wait
+        else
+            one swim "$task" "$lat" "$@"
+            one direct "$task" "$lat" "$@"
+        fi
     done
-    wait
 done
 "$SF" trials --table runs/trials/*-*ms | tee runs/trials/table.md
