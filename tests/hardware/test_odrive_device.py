@@ -178,7 +178,9 @@ def test_torque_is_applied_only_in_closed_loop_torque_passthrough(rig):
     send(host, 0, "Set_Input_Torque", Input_Torque=0.1)  # IDLE: stored, not applied
     send(host, 0, "Set_Axis_State", Axis_Requested_State=8)  # closed loop, but POSITION_CONTROL (power-on)
     send(host, 0, "Set_Input_Torque", Input_Torque=0.1)
-    assert wait_until(lambda: rig.device.status(0).input_torque == pytest.approx(0.1), 1.0)
+    # all three frames handled (the first one already stores 0.1, so wait for the state too)
+    assert wait_until(lambda: rig.device.status(0).input_torque == pytest.approx(0.1)
+                      and rig.device.status(0).state is AxisState.CLOSED_LOOP_CONTROL, 1.0)
     st = rig.device.status(0)
     assert st.state is AxisState.CLOSED_LOOP_CONTROL and st.control_mode is ControlMode.POSITION_CONTROL
     assert rig.plant.torque(0) == 0.0
