@@ -202,6 +202,7 @@ def _loop(node, params: Params, driver, names: list[str]) -> None:
     import time
 
     player = Player(driver.n, params.play, params.on_empty)
+    first_row_at, rows_before = None, 0  # when the commands began to play (execution time)
     finish_at = None
     last_state = 0.0
     kept, coalesced = _drop_queued_ticks(node)  # the ticks that queued up while arming
@@ -229,6 +230,8 @@ def _loop(node, params: Params, driver, names: list[str]) -> None:
             held.extend(kept)
             coalesced += dropped
             was_pending = bool(player.pending)
+            if was_pending and first_row_at is None:
+                first_row_at, rows_before = now, player.played
             row, finished = player.next_row()
             sent = driver.send_torques(row)
             if was_pending and player.emptied:
@@ -238,7 +241,10 @@ def _loop(node, params: Params, driver, names: list[str]) -> None:
             if lengths is not None:
                 node.send_output("tendons", Array(lengths, names=names, units="m"))
             if finished:
-                node.send_output("done", Text(f"played a {player.kind} to its end"))
+                n_rows = player.played - rows_before
+                node.logger.info("executed %d commands in %.1f s (%s)", n_rows, now - first_row_at + 0.1, player.kind)
+                node.send_output("done", Text(f"played a {player.kind} to its end: {n_rows} commands in "
+                                              f"{now - first_row_at + 0.1:.1f} s"))
                 if params.finish_when_done:
                     finish_at = now + params.settle_s
             if now - last_state >= 1.0:

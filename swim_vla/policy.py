@@ -102,7 +102,7 @@ class Policy:
         image, instr, ten, batched = self._check(image, instruction, tendon_lengths)
         g = torch.Generator().manual_seed(self.default_seed if seed is None else int(seed))
         img_t = torch.from_numpy(np.require(image, requirements=["C", "W"])).to(self.device)
-        ten_n = self.normalizers["tendons"].normalize(torch.from_numpy(ten)).to(self.device)
+        ten_n = self.normalizers["tendons"].normalize(torch.from_numpy(np.array(ten))).to(self.device)
         a_n, anchors = self.model.predict_normalized(img_t, instr, ten_n, g, with_anchors=return_anchors)
         cmds = self.normalizers["commands"].unnormalize(a_n.cpu()).numpy().astype(np.float32)
         if not np.isfinite(cmds).all():

@@ -271,7 +271,8 @@ def test_a_sequence_is_played_at_10_hz_clamped_and_the_motors_end_idle(twin, tmp
     expected = [h + (s - p) * 2 * math.pi * RADIUS for h, s, p in zip(HOME, START_TURNS, end)]
     assert tendons[-1]["data"] == pytest.approx(expected, abs=3e-3)
     assert all(e < h - 0.01 for e, h in zip(expected, HOME))  # the tendons were wound in by > 1 cm
-    assert [r["text"] for r in recs if r["port"] == "done"] == ["played a command_sequence to its end"]
+    done = [r["text"] for r in recs if r["port"] == "done"]
+    assert len(done) == 1 and done[0].startswith("played a command_sequence to its end: 5 commands in "), done
     states = [r["data"] for r in recs if r["port"] == "state"]
     assert states and states[0]["axes"][0]["state"] == "CLOSED_LOOP_CONTROL" and states[0]["fault"] is None
     check_can_log(tmp_path, run_id, text, twin)
