@@ -29,6 +29,9 @@ from swim_hardware.odrive.protocol import AxisState
 from swim_twin.odrive_device import ODriveDevice
 from test_odrive_device import Spool, wait_until
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "twin"))
+from twin_helpers import node_pid  # noqa: E402
+
 pytestmark = pytest.mark.timeout(90)
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -333,18 +336,7 @@ def test_a_lost_heartbeat_stops_the_run_with_a_clear_error(twin, tmp_path):
 
 
 def _node_pid(run_id: str, node_id: str) -> int | None:
-    import os
-
-    for d in os.listdir("/proc"):
-        if not d.isdigit():
-            continue
-        try:
-            env = open(f"/proc/{d}/environ", "rb").read()
-        except OSError:
-            continue
-        if run_id.encode() in env and f'"node_id": "{node_id}"'.encode() in env:
-            return int(d)
-    return None
+    return node_pid(run_id, node_id)
 
 
 @pytest.mark.parametrize("how", ["sigterm-to-node", "source-crash"])
