@@ -337,8 +337,14 @@ def _last_error(log: str) -> str:
 def summary_table(groups: list[tuple[str, str, float, list[TrialResult]]]) -> str:
     """Markdown: one row per (deployment, extra latency), one column per task, with the paper's numbers."""
     by: dict[tuple[str, float], dict[str, list[TrialResult]]] = {}
-    for name, task, lat, res in groups:
-        by.setdefault((name, lat), {})[task] = res
+    for name, task, lat, res in groups:  # several runs of one cell (e.g. --start 0 and --start 10) add up
+        cell = by.setdefault((name, lat), {}).setdefault(task, [])
+        seen = {r.condition_id for r in cell}
+        twice = sorted(seen.intersection(r.condition_id for r in res))
+        if twice:
+            raise TrialsError(f"{name} {task} at {lat:.0f} ms: conditions counted twice ({', '.join(twice[:3])}...): "
+                              "pass each trial's directory once")
+        cell.extend(res)
     tasks = ["packing", "reaching", "grasping"]
     lines = ["| deployment | emulated extra latency | " + " | ".join(tasks) + " |",
              "|---|---|" + "---|" * len(tasks)]
