@@ -11,6 +11,8 @@ episode:
     actions      float32 (H, 2)         commands t .. t+H-1; past the episode end the last
                                         command is repeated
     action_mask  bool    (H,)           False where ``actions`` is padding
+    target_uv    float32 (2,)           the named target's centre (top face) in normalised image
+                                        coords of the nominal camera; NaN when the task names none
     task         str
 
 Numeric arrays of all episodes are loaded once at construction (a few MB for the full dataset);
@@ -29,6 +31,30 @@ from swim_demos import format as fmt
 from swim_demos.stats import load_stats
 
 DEFAULT_HORIZON = 15
+
+
+def _target_uvs(episodes: list[dict[str, Any]]) -> np.ndarray:
+    """Per episode, where its named target sits in the nominal camera's image (NaN if the task names
+    none, or the episode carries no scene spec)."""
+    from spirob.env import SpiRobEnv
+    from spirob.scene import SceneSpec
+
+    out = np.full((len(episodes), 2), np.nan, dtype=np.float32)
+    env = None
+    for i, e in enumerate(episodes):
+        if "spec" not in e:
+            continue
+        spec = SceneSpec.from_dict(e["spec"])
+        tgt = spec.target
+        if tgt is None:
+            continue
+        if env is None:  # one camera for all: the projection does not depend on the objects
+            env = SpiRobEnv(render=False)
+            env.reset(spec)
+        out[i] = env.project(np.array([[tgt.x, tgt.y]]), z=tgt.height)[0]
+    if env is not None:
+        env.close()
+    return out
 
 
 class DemoDataset:
@@ -73,6 +99,7 @@ class DemoDataset:
                 raise fmt.DatasetFormatError(frames / missing[0], "frame file is missing (truncated episode)")
             starts.append(starts[-1] + n)
         self._starts = starts
+        self._targets = _target_uvs(episodes)
 
     @staticmethod
     def _normalisation_stats(stats: dict[str, Any]) -> dict[str, dict[str, list[float]]]:
@@ -111,6 +138,7 @@ class DemoDataset:
             "anchors": self._anchors[ep][t].copy(),
             "actions": actions,
             "action_mask": mask,
+            "target_uv": self._targets[ep].copy(),
             "task": e["task"],
         }
 

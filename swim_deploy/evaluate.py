@@ -8,6 +8,7 @@ positions coloured by outcome, the paper's Fig. 4 layout) to ``out_dir``.
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,6 +20,17 @@ from spirob.scene import DEFAULT_WORKSPACE, SceneSpec, Task
 from spirob.sampling import sample_conditions
 
 from .virtual_rollout import EXECUTE_STEPS, MAX_STEPS, virtual_rollout
+
+
+def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion (95 % by default)."""
+    if n <= 0:
+        return (float("nan"), float("nan"))
+    p = successes / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return (max(0.0, c - h), min(1.0, c + h))
 
 
 @dataclass

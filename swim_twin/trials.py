@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from swim_deploy.evaluate import wilson  # noqa: F401  (re-exported: the trials table's interval)
 from swim_flow import safe_yaml
 from swim_flow.errors import UserError
 
@@ -36,17 +37,6 @@ PAPER = {"direct": {"packing": 15, "reaching": 8, "grasping": 5},
 
 class TrialsError(UserError, ValueError):
     """A trials request that cannot run (bad dataflow, task, counts)."""
-
-
-def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion (95 % by default)."""
-    if n <= 0:
-        return (float("nan"), float("nan"))
-    p = successes / n
-    d = 1 + z * z / n
-    c = (p + z * z / (2 * n)) / d
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return (max(0.0, c - h), min(1.0, c + h))
 
 
 @dataclass

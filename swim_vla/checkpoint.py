@@ -46,8 +46,9 @@ def _versions() -> dict[str, str]:
     return {"torch": torch.__version__, "transformers": transformers.__version__, "peft": peft.__version__}
 
 
-def _export_state(model: torch.nn.Module, kind: str) -> tuple[dict[str, torch.Tensor], bool, bool]:
-    """State dict for a kind: (tensors, lora_wrapped, has_vsp)."""
+def _export_state(model: torch.nn.Module, kind: str) -> tuple[dict[str, torch.Tensor], bool, bool, bool]:
+    """State dict for a kind: (tensors, lora_wrapped, has_vsp, has_grounding). Deployable
+    checkpoints drop the training-only heads (VSP, grounding); diagnostics keep them."""
     lora = bool(getattr(model, "lora", False))
     if kind != "training" and lora:
         model = copy.deepcopy(model)
@@ -55,10 +56,11 @@ def _export_state(model: torch.nn.Module, kind: str) -> tuple[dict[str, torch.Te
         lora = False
     sd = model.state_dict()
     has_vsp = model.vsp is not None
+    has_grounding = getattr(model, "grounding", None) is not None
     if kind == "deployable":
-        sd = {k: v for k, v in sd.items() if not k.startswith("vsp.")}
-        has_vsp = False
-    return {k: v.detach().to("cpu").contiguous().clone() for k, v in sd.items()}, lora, has_vsp
+        sd = {k: v for k, v in sd.items() if not k.startswith(("vsp.", "grounding."))}
+        has_vsp = has_grounding = False
+    return {k: v.detach().to("cpu").contiguous().clone() for k, v in sd.items()}, lora, has_vsp, has_grounding
 
 
 def save_checkpoint(model: torch.nn.Module, out_dir: str | Path, normalizers: dict[str, Normalizer],
@@ -69,13 +71,13 @@ def save_checkpoint(model: torch.nn.Module, out_dir: str | Path, normalizers: di
         raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
     model = getattr(model, "module", model)  # unwrap DDP
     out_dir = Path(out_dir)
-    tensors, lora, has_vsp = _export_state(model, kind)
+    tensors, lora, has_vsp, has_grounding = _export_state(model, kind)
     cfg: SwimVLAConfig = model.cfg
     meta = {
         "format": FORMAT, "format_version": FORMAT_VERSION, "kind": kind, "method": cfg.method, "step": int(step),
         "dataset_fingerprint": str(fingerprint), "stats": {k: n.to_dict() for k, n in normalizers.items()},
         "trunk_config": model.trunk_config, "lora": lora, "has_vsp": has_vsp,
-        "shapes": {k: list(v.shape) for k, v in tensors.items()}, "versions": _versions(), "extra": extra or {},
+        "has_grounding": has_grounding, "shapes": {k: list(v.shape) for k, v in tensors.items()}, "versions": _versions(), "extra": extra or {},
     }
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
@@ -149,7 +151,8 @@ def load_model(ckpt_dir: str | Path, kinds: tuple[str, ...] = KINDS):
     from .modeling_swim_vla import SwimVLAModel
 
     cfg, meta, tensors = read_checkpoint(ckpt_dir, kinds)
-    model = SwimVLAModel(cfg, trunk_config=meta["trunk_config"], lora=meta["lora"], with_vsp=meta["has_vsp"])
+    model = SwimVLAModel(cfg, trunk_config=meta["trunk_config"], lora=meta["lora"], with_vsp=meta["has_vsp"],
+                         with_grounding=bool(meta.get("has_grounding", False)))
     expected = model.state_dict()
     for k, v in expected.items():
         if k not in tensors:

@@ -108,6 +108,26 @@ class VSPConfig:
 
 
 @dataclass
+class GroundingConfig:
+    """Target grounding (training only): a 2-layer MLP on h_t -> the named target's image position.
+
+    The same kind of auxiliary as VSP, for the thing a failed policy does not locate: the object the
+    instruction names (docs/policy.md, diagnosis). weight 0 disables it; packing (no target) is masked.
+    """
+
+    weight: float = 0.0
+    hidden_size: int = 512
+
+
+@dataclass
+class AugmentConfig:
+    """Training-time data augmentation; both keep every label consistent with the image."""
+
+    mirror: bool = False  # add the mirror image of every demo whose mirror stays in the train split
+    shift_px: int = 0  # random image shifts of up to +-shift_px (256-px frame), anchors and target shifted too
+
+
+@dataclass
 class TrainConfig:
     steps: int = 20000
     batch_size: int = 4
@@ -122,6 +142,7 @@ class TrainConfig:
     log_every: int = 10
     num_workers: int = 0
     seed: int = 0
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
 
 
 @dataclass
@@ -137,6 +158,7 @@ class SwimVLAConfig:
     head: HeadConfig = field(default_factory=HeadConfig)
     diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
     vsp: VSPConfig = field(default_factory=VSPConfig)
+    grounding: GroundingConfig = field(default_factory=GroundingConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     version: int = CONFIG_VERSION
 
@@ -156,6 +178,10 @@ class SwimVLAConfig:
     @property
     def use_vsp(self) -> bool:
         return self.vsp.weight > 0
+
+    @property
+    def use_grounding(self) -> bool:
+        return self.grounding.weight > 0
 
     # ---------------------------------------------------------------- validation
     def validate(self) -> "SwimVLAConfig":
@@ -205,6 +231,9 @@ class SwimVLAConfig:
             raise ConfigError(f"vsp.weight must be >= 0, got {self.vsp.weight}")
         pos("vsp.hidden_size", self.vsp.hidden_size)
         pos("vsp.num_anchors", self.vsp.num_anchors)
+        if self.grounding.weight < 0:
+            raise ConfigError(f"grounding.weight must be >= 0, got {self.grounding.weight}")
+        pos("grounding.hidden_size", self.grounding.hidden_size)
         tr = self.train
         for k in ("steps", "batch_size", "checkpoint_every", "log_every"):
             pos(f"train.{k}", getattr(tr, k))
@@ -216,6 +245,8 @@ class SwimVLAConfig:
             raise ConfigError("train.min_lr_ratio must be in [0, 1]")
         if tr.grad_clip <= 0:
             raise ConfigError("train.grad_clip must be > 0")
+        if not 0 <= tr.augment.shift_px <= 32:
+            raise ConfigError(f"train.augment.shift_px must be in [0, 32], got {tr.augment.shift_px}")
         if self.version != CONFIG_VERSION:
             raise ConfigError(f"version: this code reads config version {CONFIG_VERSION}, got {self.version}")
         return self

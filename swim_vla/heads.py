@@ -110,7 +110,9 @@ class DiffusionHead(nn.Module):
 
 
 class VSPHead(nn.Module):
-    """v_phi: two-layer MLP (hidden 512, GELU, linear) on pooled h_t -> N_b ordered anchors (u, v)."""
+    """v_phi: two-layer MLP (hidden 512, GELU, linear) on pooled h_t -> N_b ordered anchors (u, v).
+
+    With ``num_anchors=1`` it is also the grounding head (the named target's (u, v))."""
 
     def __init__(self, trunk_dim: int, hidden_dim: int = 512, num_anchors: int = 4) -> None:
         super().__init__()

@@ -1,4 +1,4 @@
-"""SWIM-VLA model: multimodal encoder f_theta -> h_t, action head, optional VSP head.
+"""SWIM-VLA model: multimodal encoder f_theta -> h_t, action head, optional VSP and grounding heads.
 
 Token sequence fed to a Llama trunk with bidirectional attention (4-D float mask, zeros where a
 key may be attended, a large negative value only on padded instruction tokens):
@@ -152,7 +152,8 @@ class SwimVLAModel(nn.Module):
     """f_theta + action head (+ VSP head when vsp.weight > 0 or kept for diagnostics)."""
 
     def __init__(self, cfg: SwimVLAConfig, trunk_config: Optional[dict[str, Any]] = None, lora: Optional[bool] = None,
-                 with_vsp: Optional[bool] = None, load_pretrained: bool = True) -> None:
+                 with_vsp: Optional[bool] = None, load_pretrained: bool = True,
+                 with_grounding: Optional[bool] = None) -> None:
         super().__init__()
         self.cfg = cfg
         self.text = TextSide(cfg.text.mode, cfg.text.max_tokens, cfg.text.minilm_dir)
@@ -180,6 +181,8 @@ class SwimVLAModel(nn.Module):
             self.head = L1RegressionHead(d, cfg.head.hidden_size, cfg.action_dim, cfg.head.num_blocks)
         self.has_vsp = cfg.use_vsp if with_vsp is None else with_vsp
         self.vsp = VSPHead(d, cfg.vsp.hidden_size, cfg.vsp.num_anchors) if self.has_vsp else None
+        self.has_grounding = cfg.use_grounding if with_grounding is None else with_grounding
+        self.grounding = VSPHead(d, cfg.grounding.hidden_size, 1) if self.has_grounding else None
         dc = cfg.diffusion
         self.scheduler = DDIMScheduler(dc.num_train_steps, dc.num_inference_steps, dc.clip_sample, dc.clip_sample_range,
                                        dc.set_alpha_to_one)
@@ -237,8 +240,10 @@ class SwimVLAModel(nn.Module):
 
     # ------------------------------------------------------------------ training
     def forward(self, images: torch.Tensor, instructions: Sequence[str], tendons: torch.Tensor, actions: torch.Tensor,
-                action_mask: torch.Tensor, anchors: Optional[torch.Tensor] = None) -> dict[str, torch.Tensor]:
-        """Training losses on normalised actions; masked (padded) steps do not contribute."""
+                action_mask: torch.Tensor, anchors: Optional[torch.Tensor] = None,
+                target_uv: Optional[torch.Tensor] = None) -> dict[str, torch.Tensor]:
+        """Training losses on normalised actions; masked (padded) steps do not contribute.
+        ``target_uv`` (B, 2) is NaN for items whose instruction names no object (no grounding loss)."""
         h = self.encode(images, instructions, tendons)
         m = action_mask.float()[..., None]
         denom = (m.sum() * actions.shape[-1]).clamp(min=1.0)
@@ -266,7 +271,16 @@ class SwimVLAModel(nn.Module):
             px = (diff * torch.tensor([W, H], device=diff.device, dtype=diff.dtype)).norm(dim=-1).mean()
             out["vsp_loss"], out["vsp_px"] = vsp_loss, px.detach()
             if self.cfg.vsp.weight > 0:
-                out["loss"] = act_loss + self.cfg.vsp.weight * vsp_loss
+                out["loss"] = out["loss"] + self.cfg.vsp.weight * vsp_loss
+        if self.grounding is not None and target_uv is not None:
+            has = torch.isfinite(target_uv).all(dim=-1)
+            if bool(has.any()):
+                diff = self.grounding(h)[:, 0].float()[has] - target_uv.float()[has]
+                g_loss = diff.norm(dim=-1).mean()
+                W = self.cfg.image_shape[1]
+                out["ground_loss"], out["ground_px"] = g_loss, (g_loss * W).detach()
+                if self.cfg.grounding.weight > 0:
+                    out["loss"] = out["loss"] + self.cfg.grounding.weight * g_loss
         return out
 
     # ------------------------------------------------------------------ inference
@@ -290,7 +304,8 @@ class SwimVLAModel(nn.Module):
         groups = {"vision": self.vision, "trunk": self.trunk, "head": self.head}
         out = {k: sum(p.numel() for p in m.parameters()) for k, m in groups.items()}
         out["vsp"] = sum(p.numel() for p in self.vsp.parameters()) if self.vsp is not None else 0
+        out["grounding"] = sum(p.numel() for p in self.grounding.parameters()) if self.grounding is not None else 0
         out["total"] = sum(p.numel() for p in self.parameters())
-        out["other"] = out["total"] - sum(out[k] for k in ("vision", "trunk", "head", "vsp"))
+        out["other"] = out["total"] - sum(out[k] for k in ("vision", "trunk", "head", "vsp", "grounding"))
         out["trainable"] = sum(p.numel() for p in self.parameters() if p.requires_grad)
         return out

@@ -69,7 +69,7 @@ class SyntheticDemoDataset:
             mask[self.horizon - self.pad[i]:] = False
         return {"image": self.image(i), "instruction": self.instr[i], "tendons": self.tendons[i].copy(),
                 "anchors": self.anchors[i].copy(), "actions": self.actions[i].copy(), "action_mask": mask,
-                "task": self.task}
+                "target_uv": self.pos[i, self.target[i]].copy(), "task": self.task}
 
 
 def _stats(x: np.ndarray) -> dict[str, list[float]]:

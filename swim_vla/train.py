@@ -23,14 +23,15 @@ from torch.utils.data import DataLoader, DistributedSampler, RandomSampler
 
 from swim_flow.errors import UserError
 
+from .augment import random_shift
 from .checkpoint import load_model, load_optimizer, read_checkpoint, save_checkpoint
-from .configuration_swim_vla import SwimVLAConfig
+from .configuration_swim_vla import ConfigError, SwimVLAConfig
 from .modeling_swim_vla import SwimVLAModel
 from .normalization import normalizers_from_stats
 
 CKPT_DIR = "checkpoints"
 METRICS = "metrics.csv"
-FIELDS = ["step", "lr", "loss", "action_loss", "vsp_loss", "vsp_px", "samples_per_s", "elapsed_s"]
+FIELDS = ["step", "lr", "loss", "action_loss", "vsp_loss", "vsp_px", "ground_px", "samples_per_s", "elapsed_s"]
 KEEP_CHECKPOINTS = 2
 
 
@@ -40,7 +41,7 @@ class ResumeError(UserError, ValueError):
 
 def collate(items: list[dict]) -> dict[str, Any]:
     """Stack contract items; images stay uint8 (the model preprocesses them)."""
-    return {
+    out = {
         "image": torch.from_numpy(np.stack([it["image"] for it in items])),
         "instruction": [it["instruction"] for it in items],
         "tendons": torch.from_numpy(np.stack([it["tendons"] for it in items]).astype(np.float32)),
@@ -48,6 +49,9 @@ def collate(items: list[dict]) -> dict[str, Any]:
         "actions": torch.from_numpy(np.stack([it["actions"] for it in items]).astype(np.float32)),
         "action_mask": torch.from_numpy(np.stack([it["action_mask"] for it in items]).astype(bool)),
     }
+    if all("target_uv" in it for it in items):
+        out["target_uv"] = torch.from_numpy(np.stack([it["target_uv"] for it in items]).astype(np.float32))
+    return out
 
 
 def lr_lambda(cfg: SwimVLAConfig, total: int):
@@ -88,14 +92,18 @@ def latest_checkpoint(out_dir: Path) -> Optional[Path]:
     return cands[-1] if cands else None
 
 
-def _batch_to(batch: dict, device: torch.device, norms) -> dict:
+def _batch_to(batch: dict, device: torch.device, norms, shift_px: int = 0,
+              generator: Optional[torch.Generator] = None) -> dict:
+    images, (anchors, target) = random_shift(batch["image"], shift_px, generator,
+                                             (batch["anchors"], batch.get("target_uv")))
     return {
-        "images": batch["image"].to(device, non_blocking=True),
+        "images": images.to(device, non_blocking=True),
         "instructions": batch["instruction"],
         "tendons": norms["tendons"].normalize(batch["tendons"]).to(device),
         "actions": norms["commands"].normalize(batch["actions"]).to(device),
         "action_mask": batch["action_mask"].to(device),
-        "anchors": batch["anchors"].to(device),
+        "anchors": anchors.to(device),
+        "target_uv": None if target is None else target.to(device),
     }
 
 
@@ -118,6 +126,13 @@ def train(cfg: SwimVLAConfig, out_dir: str | Path, dataset: Any = None, data_dir
         from swim_demos.dataset import DemoDataset
 
         dataset = DemoDataset(data_dir)
+    if cfg.train.augment.mirror:
+        if not hasattr(dataset, "episodes"):
+            raise ConfigError("train.augment.mirror needs a demonstration dataset with scene specs "
+                              f"(swim_demos.DemoDataset), not {type(dataset).__name__}")
+        from swim_demos.mirror import MirroredDemos
+
+        dataset = MirroredDemos(dataset)
     norms = normalizers_from_stats(dataset.stats)
     fingerprint = str(getattr(dataset, "fingerprint", "unknown"))
 
@@ -153,6 +168,7 @@ def train(cfg: SwimVLAConfig, out_dir: str | Path, dataset: Any = None, data_dir
     loader = DataLoader(dataset, batch_size=bs, sampler=sampler, collate_fn=collate, num_workers=cfg.train.num_workers,
                         drop_last=len(dataset) >= bs, persistent_workers=cfg.train.num_workers > 0)
     bf16 = use_bf16(cfg, dev)
+    aug_gen = torch.Generator().manual_seed(cfg.train.seed * 7919 + rank + start)
 
     is_main = rank == 0
     if is_main:
@@ -180,9 +196,10 @@ def train(cfg: SwimVLAConfig, out_dir: str | Path, dataset: Any = None, data_dir
         for batch in loader:
             if step >= total:
                 break
-            b = _batch_to(batch, dev, norms)
+            b = _batch_to(batch, dev, norms, cfg.train.augment.shift_px, aug_gen)
             with torch.autocast(device_type=dev.type, dtype=torch.bfloat16, enabled=bf16):
-                out = net(b["images"], b["instructions"], b["tendons"], b["actions"], b["action_mask"], b["anchors"])
+                out = net(b["images"], b["instructions"], b["tendons"], b["actions"], b["action_mask"], b["anchors"],
+                          b["target_uv"])
             opt.zero_grad(set_to_none=True)
             out["loss"].backward()
             torch.nn.utils.clip_grad_norm_(params, cfg.train.grad_clip)
@@ -190,7 +207,7 @@ def train(cfg: SwimVLAConfig, out_dir: str | Path, dataset: Any = None, data_dir
             sched.step()
             step += 1
             n_log += b["images"].shape[0] * world
-            for k in ("loss", "action_loss", "vsp_loss", "vsp_px"):
+            for k in ("loss", "action_loss", "vsp_loss", "vsp_px", "ground_px"):
                 if k in out:
                     acc.setdefault(k, []).append(float(out[k].detach()))
             if pbar is not None:
@@ -221,7 +238,7 @@ def train(cfg: SwimVLAConfig, out_dir: str | Path, dataset: Any = None, data_dir
             pbar.close()
         csv_f.close()
         result["policy"] = str(save_checkpoint(model, out_dir / "policy", norms, fingerprint, "deployable", step))
-        if model.vsp is not None:
+        if model.vsp is not None or model.grounding is not None:
             result["policy_diagnostics"] = str(save_checkpoint(model, out_dir / "policy_diagnostics", norms, fingerprint,
                                                                "diagnostics", step))
         result["plot"] = str(plot_curves(out_dir / METRICS, out_dir / "loss_curves.png", cfg.method))

@@ -1,0 +1,129 @@
+"""`swim-flow benchmark sim` end to end on a tiny scale: two methods trained on the same data with
+the same budget, evaluated with both phrasings, the table matching the per-condition results, and
+a second run resuming (no retraining, no re-evaluation)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "policy"))
+from policy_helpers import tiny_config  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    from swim_demos.generate import GenerateConfig, generate
+
+    root = tmp_path_factory.mktemp("bench")
+    generate(GenerateConfig(out=str(root / "demos"), tasks=("packing",), conditions=1, workers=1,
+                            n_per_condition=2, progress=False))
+    configs = root / "configs"
+    configs.mkdir()
+    for m in ("swim_vla", "openvla_oft"):
+        tiny_config(m, **{"train.batch_size": 4, "train.checkpoint_every": 2}).save_yaml(configs / f"{m}.yaml")
+    return root
+
+
+def _bench(root: Path, *extra: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "swim_flow.cli", "benchmark", "sim", "--data", str(root / "demos"),
+                           "--out", str(root / "out"), "--configs", str(root / "configs"), "--steps", "3",
+                           "--method", "swim_vla", "--method", "openvla_oft", "--task", "packing", "--task", "reaching",
+                           "--conditions", "1", "--no-progress", *extra], capture_output=True, text=True, timeout=600)
+
+
+def test_benchmark_trains_evaluates_tabulates_and_resumes(setup):
+    r = _bench(setup)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = setup / "out"
+    table = (out / "table.md").read_text()
+    data = json.loads((out / "table.json").read_text())
+    assert [m["method"] for m in data["methods"]] == ["SWIM-VLA", "OpenVLA-OFT"]
+    for m in data["methods"]:
+        assert m["steps"] == 3 and m["train_minutes"] > 0 and m["samples_per_s"] > 0 and m["query_ms_p50"] > 0
+        for ph in ("train", "heldout"):
+            rows = [json.loads(ln) for ln in (out / m["key"] / f"eval_{ph}" / "results.jsonl").read_text().splitlines()]
+            for task in ("packing", "reaching"):
+                k = sum(r["success"] for r in rows if r["task"] == task)
+                assert m["scores"][ph][task] == [k, 1]
+            held = [r["instruction"] for r in rows]
+            if ph == "heldout":  # the held-out wording really differs from the training wording
+                train_rows = (out / m["key"] / "eval_train" / "results.jsonl").read_text()
+                assert all(h not in train_rows for h in held)
+    assert "| SWIM-VLA |" in table and "100 / 96" in table and "OpenVLA-OFT" in table and "90 / 72" in table
+    assert data["dataset_fingerprint"] and data["dataset_fingerprint"] in table
+    assert (out / "success.png").stat().st_size > 5000
+    policy = out / "swim_vla" / "train" / "policy" / "model.safetensors"
+    results = out / "openvla_oft" / "eval_heldout" / "results.jsonl"
+    stamps = (policy.stat().st_mtime_ns, results.stat().st_mtime_ns)
+    again = _bench(setup)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert (policy.stat().st_mtime_ns, results.stat().st_mtime_ns) == stamps  # nothing retrained or re-evaluated
+    assert (out / "table.md").read_text() == table
+
+
+def test_take_evaluates_a_given_checkpoint_and_bad_take_is_refused(setup, tmp_path):
+    ckpt = setup / "out" / "openvla_oft" / "train" / "policy"
+    if not ckpt.is_dir():
+        pytest.skip("needs the first test's training run")
+    r = subprocess.run([sys.executable, "-m", "swim_flow.cli", "benchmark", "sim", "--out", str(tmp_path / "o"),
+                        "--method", "openvla_oft", "--take", f"openvla_oft={ckpt}", "--task", "packing",
+                        "--conditions", "1", "--phrasing", "train", "--no-progress"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "OpenVLA-OFT (taken)" in r.stdout
+    bad = subprocess.run([sys.executable, "-m", "swim_flow.cli", "benchmark", "sim", "--take", "swim_vla"],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "expected METHOD=CHECKPOINT_DIR" in bad.stderr
+    nodir = subprocess.run([sys.executable, "-m", "swim_flow.cli", "benchmark", "sim", "--out", str(tmp_path / "p"),
+                            "--method", "openvla_oft", "--take", f"openvla_oft={tmp_path / 'nope'}"],
+                           capture_output=True, text=True, timeout=60)
+    assert nodir.returncode == 2 and "no such checkpoint directory" in nodir.stderr
+
+
+def test_chunk_side_and_wanted_side():
+    import numpy as np
+
+    from spirob.sampling import get_condition
+    from swim_deploy.grounding import chunk_side, wanted_side
+
+    assert chunk_side(np.array([[0.15, 0.0]] * 3)) == 1 and chunk_side(np.array([[0.0, 0.1]] * 3)) == -1
+    assert chunk_side(np.array([[0.05, 0.05]] * 3)) == 0
+    spec = get_condition("reaching", "test", 0)
+    assert wanted_side(spec) == (1 if spec.target.y > 0 else -1)
+    pack = get_condition("packing", "test", 0)
+    assert wanted_side(pack) == (1 if pack.direction.value == "left" else -1)
+
+
+def test_grounding_report_matches_direct_policy_queries(setup, tmp_path):
+    import numpy as np
+
+    from spirob.env import SpiRobEnv
+    from spirob.sampling import sample_conditions
+    from swim_deploy.grounding import chunk_side
+    from swim_vla.policy import Policy
+
+    ckpt = setup / "out" / "openvla_oft" / "train" / "policy"
+    if not ckpt.is_dir():
+        pytest.skip("needs the first test's training run")
+    evals = setup / "out" / "openvla_oft" / "eval_train" / "results.jsonl"
+    r = subprocess.run([sys.executable, "-m", "swim_flow.cli", "benchmark", "grounding", "--policy", str(ckpt),
+                        "--out", str(tmp_path / "g"), "--task", "reaching", "--conditions", "2", "--eval", str(evals),
+                        "--no-progress"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    rows = [json.loads(ln) for ln in (tmp_path / "g" / "grounding.jsonl").read_text().splitlines()]
+    specs = sample_conditions("reaching", "test", n=2)
+    assert [row["condition_id"] for row in rows] == [s.condition_id for s in specs]
+    pol, env = Policy.load(ckpt), SpiRobEnv()
+    for row, spec in zip(rows, specs):
+        obs = env.reset(spec)
+        assert row["chosen"] == chunk_side(pol.predict(obs.image, spec.instruction, obs.tendon_lengths, seed=0).commands)
+        assert row["renamed_chosen"] is None or row["renamed_to"] and row["renamed_to"] != spec.target.name
+    assert rows[0]["success"] is not None  # condition 0 was in the joined evaluation
+    assert rows[1]["success"] is None  # condition 1 was not (that evaluation ran 1 condition)
+    assert "| reaching |" in r.stdout
+    env.close()
