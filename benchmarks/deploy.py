@@ -304,10 +304,43 @@ def figure_latency(args: argparse.Namespace) -> dict:
     return out
 
 
+def figure_transfer(args: argparse.Namespace) -> dict:
+    """SWIM's plan against its execution: the virtual world's verdict on U (from the recording)
+    and the referee's on the twin playing the same U open-loop, per cell (runs of one cell add up)."""
+    import re
+
+    from swim_flow.rrd import rows as rrd_rows
+
+    cells: dict[str, list[tuple[bool, bool]]] = {}
+    for r in _trial_rows(args.trials or []):
+        if r.get("planning_s") is None or not Path(r["recording"]).is_file():
+            continue  # direct trials, or a recording that is gone
+        plans = rrd_rows(r["recording"], "virtual_world/plan", "TextDocument:text")
+        if not plans:
+            continue
+        virtual = bool(json.loads(plans[-1][1][0])["virtual_success"])
+        cell = re.sub(r"-from\d+$", "", Path(r["dir"]).name)
+        cells.setdefault(cell, []).append((virtual, bool(r["success"])))
+    if not cells:
+        print("transfer: no SWIM trials given (--trials DIR of `swim-flow trials --dataflow dataflows/swim.yaml`)")
+        return {}
+    print("| run | virtual success | twin success | planned successes that held on the twin |")
+    print("|---|---|---|---|")
+    out = {}
+    for cell, pairs in sorted(cells.items()):
+        v = sum(a for a, _ in pairs)
+        t = sum(b for _, b in pairs)
+        held = sum(a and b for a, b in pairs)
+        out[cell] = {"trials": len(pairs), "virtual": v, "twin": t, "held": held}
+        print(f"| {cell} | {v}/{len(pairs)} | {t}/{len(pairs)} | {held}/{v} |")
+    return out
+
+
 FIGURES: dict[str, Callable[[argparse.Namespace], dict]] = {
     "segmentation": figure_segmentation,
     "planning": figure_planning,
     "latency": figure_latency,
+    "transfer": figure_transfer,
 }
 
 
