@@ -122,6 +122,8 @@ def read_checkpoint(ckpt_dir: str | Path, kinds: tuple[str, ...] = KINDS
         cfg = SwimVLAConfig.from_dict(_read_json(d / CONFIG))
     except (ValueError, TypeError) as e:  # ConfigError (a ValueError), or not a mapping
         raise CheckpointError(f"{d / CONFIG}: {e}") from None
+    if "method" in meta and meta["method"] != cfg.method:  # e.g. a config.json edited or swapped in
+        raise CheckpointError(f"{d}: meta.json says method {meta['method']!r}, its config.json describes {cfg.method!r}")
     try:
         tensors = load_file(str(d / WEIGHTS))
     except Exception as e:  # safetensors raises its own error type for a corrupt or truncated file

@@ -206,6 +206,13 @@ def test_checkpoint_validation(tmp_path):
     (d2 / "config.json").write_text(json.dumps(cfg))
     with pytest.raises(CheckpointError, match="shape"):
         Policy.load(d2)
+    # a config of another method swapped in
+    _, _, _, d3 = _saved_policy(tmp_path / "c")
+    cfg = json.loads((d3 / "config.json").read_text())
+    cfg["head"]["kind"] = "l1"
+    (d3 / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(CheckpointError, match="method 'SWIM-VLA'.*'SWIM-VLA w/o diffusion'"):
+        Policy.load(d3)
 
 
 def test_config_yaml_round_trip_and_errors(tmp_path):
