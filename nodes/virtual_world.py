@@ -112,11 +112,16 @@ def run(node, params: Params) -> None:
             node.send_output("anchors", Points2D(np.asarray(ans.anchors) * [w, h], frame="pixels",
                                                  labels=["1/4", "1/2", "3/4", "tip"]), sim_time=obs.time)
 
+    states = []  # the virtual scene's frames are rendered after U is sent: planning renders only what the policy reads
+
     def on_step(obs, command) -> None:
         step[0] += 1
         node.send_output("executed", Array(np.asarray(command), names=["left", "right"], units="N m"),
                          sim_time=obs.time)
-        node.send_output("frame", Image(obs.image), sim_time=obs.time)
+        if obs.image is not None:
+            node.send_output("frame", Image(obs.image), sim_time=obs.time)
+        else:
+            states.append((obs.time, env.snapshot()))
 
     obs0 = env.reset(spec)
     node.send_output("frame", Image(obs0.image), sim_time=0.0)
@@ -133,4 +138,9 @@ def run(node, params: Params) -> None:
                                     schema="swim_plan"))
     node.logger.info("planned U: %d commands (%.1f s to execute) in %.2f s with %d queries; virtual verdict: %s",
                      len(U), len(U) * 0.1, plan_s, res.queries, "success" if res.success else res.result.reason)
+    for sim_time, snap in states:  # while the robot plays U: the frames between queries, for the recording
+        if node.stop_requested:
+            break
+        env.restore(snap)
+        node.send_output("frame", Image(env.render()), sim_time=sim_time)
     env.close()

@@ -54,17 +54,32 @@ def virtual_rollout(
     seed: int = 0,
     on_step: Callable[[Observation, np.ndarray], None] | None = None,
     on_query: Callable[[Observation, object], None] | None = None,
+    render_between_queries: bool = False,
 ) -> RolloutResult:
     """Build the complete command sequence for ``spec`` by querying ``policy`` in simulation.
 
     ``on_query(obs, answer)`` sees each query's input and answer, ``on_step(obs, command)`` each
     executed command and the observation after it (a dataflow node records them this way).
+    Only the frames the policy reads are rendered (the one before each query): rendering is most
+    of a step's cost and does not touch the physics, so U is the same either way;
+    ``render_between_queries`` renders every step's observation too (``obs.image`` in ``on_step``).
     """
     if execute_steps < 1:
         raise ValueError(f"execute_steps must be >= 1, got {execute_steps}")
     if max_steps < 1:
         raise ValueError(f"max_steps must be >= 1, got {max_steps}")
     env = env if env is not None else SpiRobEnv(render=True)
+    renders = env.render_enabled
+    try:
+        return _rollout(policy, spec, env, execute_steps, max_steps, stop_on_success, seed, on_step, on_query,
+                        render_between_queries)
+    finally:
+        env.render_enabled = renders
+
+
+def _rollout(policy, spec, env, execute_steps, max_steps, stop_on_success, seed, on_step, on_query,
+             render_between_queries) -> RolloutResult:
+    renders = env.render_enabled
     obs = env.reset(spec)
     executed: list[np.ndarray] = []
     anchors: list[np.ndarray] = []
@@ -81,10 +96,10 @@ def virtual_rollout(
         chunk = np.asarray(out.commands, dtype=np.float64)
         if chunk.ndim != 2 or chunk.shape[1] != 2 or chunk.shape[0] < execute_steps:
             raise ValueError(f"policy returned a chunk of shape {chunk.shape}; need (>= {execute_steps}, 2)")
-        for command in chunk[:execute_steps]:
-            if len(executed) >= max_steps:
-                break
+        todo = chunk[: min(execute_steps, max_steps - len(executed))]
+        for i, command in enumerate(todo):
             command = np.clip(command, env.command_low, env.command_high)
+            env.render_enabled = renders and (render_between_queries or i == len(todo) - 1)
             obs = env.step(command)
             executed.append(command.astype(np.float32))
             if on_step is not None:

@@ -69,3 +69,20 @@ def test_bad_arguments(env):
         virtual_rollout(RampPolicy(0, 0.1), spec, env, execute_steps=0)
     with pytest.raises(ValueError, match="chunk of shape"):
         virtual_rollout(RampPolicy(0, 0.1, horizon=4), spec, env, execute_steps=8)
+
+
+def test_rendering_only_the_queried_frames_changes_nothing_but_the_cost(env):
+    spec = sample_conditions(Task.GRASPING, "test", n=1)[0]
+    seen = {True: [], False: []}
+    results = {}
+    for every in (True, False):
+        policy = RampPolicy(side=1, peak=0.1)
+        results[every] = virtual_rollout(policy, spec, env, execute_steps=8, max_steps=30, stop_on_success=False,
+                                         on_step=lambda obs, c, every=every: seen[every].append(obs.image is not None),
+                                         render_between_queries=every)
+        results[every].frames = [q[0] for q in policy.queries]
+    np.testing.assert_array_equal(results[True].commands, results[False].commands)
+    for a, b in zip(results[True].frames, results[False].frames):
+        np.testing.assert_array_equal(a, b)  # the policy saw the very same frames
+    assert all(seen[True]) and sum(seen[False]) == 4  # 30 steps: only the last of each chunk is rendered
+    assert env.render_enabled  # the env is left as it was
