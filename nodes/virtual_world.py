@@ -36,6 +36,7 @@ SPEC = NodeSpec(
     outputs={
         "request": Port("queries to the policy node", (Record,)),
         "frame": Port("rendered virtual scene after each command", (Image,)),
+        "query_frame": Port("the frame each policy query saw (the VSP anchors belong over it)", (Image,)),
         "anchors": Port("VSP anchors predicted on the queried frame (its pixels)", (Points2D,)),
         "executed": Port("each command executed in the virtual world", (Array,)),
         "sequence": Port("the complete command sequence U (T x 2, N m)", (Array,)),
@@ -107,6 +108,7 @@ def run(node, params: Params) -> None:
     step = [0]
 
     def on_query(obs, ans) -> None:
+        node.send_output("query_frame", Image(obs.image), sim_time=obs.time)
         if ans.anchors is not None:  # in pixels of the frame the policy saw, to draw them over it
             h, w = obs.image.shape[:2]
             node.send_output("anchors", Points2D(np.asarray(ans.anchors) * [w, h], frame="pixels",

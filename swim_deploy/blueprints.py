@@ -36,8 +36,11 @@ def swim_views(rrb, prefix: str = "") -> list[Any]:
         rrb.Vertical(
             rrb.Spatial2DView(origin=f"{p}/segmenter", name="first frame: segmentation",
                               contents=[f"{p}/segmenter/mask", f"{p}/segmenter/centroids"]),
-            rrb.Spatial2DView(origin=f"{p}/virtual_world", name="virtual world + VSP anchors",
-                              contents=[f"{p}/virtual_world/frame", f"{p}/virtual_world/anchors"]),
+            rrb.Tabs(  # anchors over the very frame they were predicted from; the rollout step by step
+                rrb.Spatial2DView(origin=f"{p}/virtual_world", name="policy queries (virtual) + VSP anchors",
+                                  contents=[f"{p}/virtual_world/query_frame", f"{p}/virtual_world/anchors"]),
+                rrb.Spatial2DView(origin=f"{p}/virtual_world/frame", name="virtual world, every step"),
+            ),
         ),
         rrb.Vertical(
             rrb.Spatial2DView(origin=f"{p}/camera/frame", name="camera (robot executing U)"),

@@ -81,6 +81,7 @@ def write_run(path: str | Path, kind: str = "swim", *, start_ns: int = 1_800_000
         for k in range(3):
             at(700 * MS + k * 400 * MS, "virtual_world/frame")
             rec.log("/virtual_world/frame", rr.Image(frame))
+            rec.log("/virtual_world/query_frame", rr.Image(frame))
             at(700 * MS + k * 400 * MS + MS, "policy/latency")
             rec.log("/policy/latency", rr.Scalars([40.0, 0.0, 40.0, float("nan")]))
         at(2030 * MS, "virtual_world/plan")

@@ -117,6 +117,12 @@ def test_swim_plans_virtually_then_plays_the_whole_sequence_open_loop(rig, check
     assert np.allclose(sent[first:first + 16], U, atol=1e-6)
     assert counts.get("policy/chunk", 0) == 0 and counts["policy/reply"] == counts["virtual_world/request"] == 2
     assert counts["virtual_world/anchors"] == 2  # VSP anchors over the queried frames
+    # each anchor set shares its sim time with the frame it was predicted from; every step has a frame
+    anchor_t = [t for t, _ in rows(run.rrd, "virtual_world/anchors", "Points2D:positions", timeline="sim_time")]
+    query_t = [t for t, _ in rows(run.rrd, "virtual_world/query_frame", "EncodedImage:media_type",
+                                      timeline="sim_time")]
+    assert anchor_t == query_t == [0, 800_000_000]
+    assert counts["virtual_world/frame"] == 16 + 1
     plan = json.loads(rows(run.rrd, "virtual_world/plan", "TextDocument:text")[0][1][0])
     assert plan["steps"] == 16 and plan["planning_s"] > 0
     assert _idle(rig)
