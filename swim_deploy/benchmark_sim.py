@@ -67,7 +67,7 @@ class MethodResult:
 def run_benchmark(cfg: BenchmarkConfig) -> list[MethodResult]:
     """Train (or take) and evaluate every method; write the table; return the per-method results."""
     from swim_vla.checkpoint import read_checkpoint
-    from swim_vla.configuration_swim_vla import SwimVLAConfig
+    from swim_vla.configuration_swim_vla import SwimVLAConfig, method_config
 
     unknown = sorted(set(cfg.take) - set(cfg.methods))
     if unknown:
@@ -80,6 +80,9 @@ def run_benchmark(cfg: BenchmarkConfig) -> list[MethodResult]:
         if key in cfg.take:
             ckpt = Path(cfg.take[key])
             conf, meta, _ = read_checkpoint(ckpt, ("deployable", "diagnostics"))
+            if conf.method != method_config(key).method:
+                raise BenchmarkError(f"--take {key}={ckpt}: that checkpoint is {conf.method!r}, "
+                                     f"not {method_config(key).method!r}")
             train_dir = ckpt.parent
         else:
             if not conf_path.is_file():
@@ -87,7 +90,11 @@ def run_benchmark(cfg: BenchmarkConfig) -> list[MethodResult]:
             conf = SwimVLAConfig.from_yaml(conf_path)
             train_dir = mdir / "train"
             ckpt = train_dir / "policy"
-            if not (ckpt / "meta.json").is_file() or _steps_of(ckpt) != cfg.steps:
+            done = _steps_of(ckpt) if (ckpt / "meta.json").is_file() else None
+            if done is not None and done > cfg.steps:
+                raise BenchmarkError(f"{ckpt} was trained for {done} steps, more than --steps {cfg.steps}: "
+                                     "pass --steps to match, or another --out")
+            if done != cfg.steps:  # not trained yet, or stopped short: train, resuming from the last checkpoint
                 if cfg.data is None or not Path(cfg.data).is_dir():
                     raise BenchmarkError(f"--data {cfg.data}: no such dataset directory (needed to train {key})")
                 from swim_vla.train import train
@@ -97,11 +104,13 @@ def run_benchmark(cfg: BenchmarkConfig) -> list[MethodResult]:
         query_ms: list[float] = []
         for ph in cfg.phrasings:
             edir = mdir / f"eval_{ph}"
-            rows = _finished_eval(edir, cfg)
+            ident = _identity(ckpt)
+            rows = _finished_eval(edir, cfg, ident)
             if rows is None:
                 evaluate_policy(ckpt, edir, list(cfg.tasks), "test", cfg.conditions, seed=cfg.seed,
                                 progress=cfg.progress, phrasing=ph)
-                rows = _finished_eval(edir, cfg)
+                (edir / "checkpoint.json").write_text(json.dumps(ident))
+                rows = _finished_eval(edir, cfg, ident)
                 assert rows is not None
             scores[ph] = {t: [sum(r["success"] for r in rows if r["task"] == t),
                               sum(r["task"] == t for r in rows)] for t in cfg.tasks}
@@ -121,9 +130,23 @@ def _steps_of(ckpt: Path) -> Optional[int]:
         return None
 
 
-def _finished_eval(edir: Path, cfg: BenchmarkConfig) -> Optional[list[dict]]:
-    """The rows of a finished evaluation of the requested tasks and size, else None (rerun it)."""
-    if not (edir / "summary.md").is_file() or not (edir / "results.jsonl").is_file():
+def _identity(ckpt: Path) -> dict:
+    """What an evaluation was of: the checkpoint's path, step and weights digest."""
+    import hashlib
+
+    digest = hashlib.sha256((ckpt / "model.safetensors").read_bytes()).hexdigest()
+    return {"policy": str(ckpt), "step": _steps_of(ckpt), "weights_sha256": digest}
+
+
+def _finished_eval(edir: Path, cfg: BenchmarkConfig, ident: dict) -> Optional[list[dict]]:
+    """The rows of a finished evaluation of this very checkpoint, with the requested tasks and
+    size, else None (rerun it)."""
+    if not all((edir / f).is_file() for f in ("summary.md", "results.jsonl", "checkpoint.json")):
+        return None
+    try:
+        if json.loads((edir / "checkpoint.json").read_text()) != ident:
+            return None
+    except ValueError:
         return None
     rows = [json.loads(ln) for ln in (edir / "results.jsonl").read_text().splitlines() if ln.strip()]
     from spirob.sampling import default_count
@@ -160,7 +183,7 @@ def _cell(k: int, n: int) -> str:
 
 def table_markdown(results: list[MethodResult], cfg: BenchmarkConfig, fingerprint: str = "") -> str:
     head = ["method"] + [f"{t} ({ph})" for ph in cfg.phrasings for t in cfg.tasks] + \
-           ["paper " + "/".join(t[:5] for t in cfg.tasks), "steps", "train min", "samples/s", "query p50 ms"]
+           ["paper % (" + " / ".join(cfg.tasks) + ")", "steps", "train min", "samples/s", "query p50 ms"]
     lines = [f"# Simulation benchmark: held-out test conditions, SWIM virtual rollout (K = 8 of H = 15)", "",
              f"Same data{f' (fingerprint `{fingerprint}`)' if fingerprint else ''}, {cfg.steps} steps and seed "
              f"{cfg.seed} for every trained method; brackets: Wilson 95 % interval.", "",

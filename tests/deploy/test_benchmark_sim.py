@@ -64,6 +64,10 @@ def test_benchmark_trains_evaluates_tabulates_and_resumes(setup):
     assert again.returncode == 0, again.stderr[-2000:]
     assert (policy.stat().st_mtime_ns, results.stat().st_mtime_ns) == stamps  # nothing retrained or re-evaluated
     assert (out / "table.md").read_text() == table
+    fewer = subprocess.run([sys.executable, "-m", "swim_flow.cli", "benchmark", "sim", "--data", str(setup / "demos"),
+                            "--out", str(out), "--configs", str(setup / "configs"), "--steps", "2",
+                            "--method", "swim_vla", "--no-progress"], capture_output=True, text=True, timeout=120)
+    assert fewer.returncode == 2 and "was trained for 3 steps, more than --steps 2" in fewer.stderr
 
 
 def test_take_evaluates_a_given_checkpoint_and_bad_take_is_refused(setup, tmp_path):
@@ -83,6 +87,10 @@ def test_take_evaluates_a_given_checkpoint_and_bad_take_is_refused(setup, tmp_pa
                             "--method", "openvla_oft", "--take", f"openvla_oft={tmp_path / 'nope'}"],
                            capture_output=True, text=True, timeout=60)
     assert nodir.returncode == 2 and "no such checkpoint directory" in nodir.stderr
+    other = subprocess.run([sys.executable, "-m", "swim_flow.cli", "benchmark", "sim", "--out", str(tmp_path / "q"),
+                            "--method", "swim_vla", "--take", f"swim_vla={ckpt}"], capture_output=True, text=True,
+                           timeout=60)
+    assert other.returncode == 2 and "that checkpoint is 'OpenVLA-OFT', not 'SWIM-VLA'" in other.stderr
 
 
 def test_chunk_side_and_wanted_side():

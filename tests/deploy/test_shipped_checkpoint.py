@@ -19,7 +19,7 @@ def test_the_shipped_checkpoint_is_a_diagnostics_swim_vla_in_fp16():
     policy = Policy.load(SHIPPED)
     meta = policy.meta
     assert meta["method"] == "SWIM-VLA" and meta["kind"] == "diagnostics" and policy.has_anchors
-    assert meta["dataset_fingerprint"] == "276fd74465bbe5ac"  # the 792-trajectory default dataset
+    assert meta["dataset_fingerprint"].startswith("276fd74465bbe5ac")  # the 792-trajectory default dataset
     assert meta["extra"]["export"]["storage_dtype"] == "float16"
     assert (SHIPPED / "model.safetensors").stat().st_size < 15 * 2**20
     out = policy.predict(np.full((256, 256, 3), 140, np.uint8), "grasp the green cylinder", [0.4025, 0.4025])

@@ -178,14 +178,23 @@ def test_recovered_intrinsics_and_pose_are_close_to_the_twin_spec(calibrated):
     assert abs(k[0, 0] - k_true[0, 0]) / k_true[0, 0] < 0.01
     assert np.abs(k[:2, 2] - k_true[:2, 2]).max() < 4.0
     assert abs(cal.dist_coeffs[0] - d_true[0]) < 0.03 and abs(cal.dist_coeffs[1] - d_true[1]) < 0.1
-    # what matters: the lens model bends rays as the true one does, across the whole image
+    # what matters: the whole model (lens and pose) puts table points where the true camera sees
+    # them, over the whole workspace window. (Comparing undistorted rays alone is not meaningful:
+    # a principal point a few px off is compensated by the pose, and it showed 1.5 px "errors" that
+    # are not there, more than the true K with no lens model at all.)
     import cv2
 
-    u, v = np.meshgrid(np.linspace(0, 639, 17), np.linspace(0, 479, 13))
-    uv = np.column_stack([u.ravel(), v.ravel()])
-    rays_true = cv2.undistortPoints(uv.reshape(-1, 1, 2), k_true, d_true).reshape(-1, 2)
-    rays = cv2.undistortPoints(uv.reshape(-1, 1, 2), k, cal.dist_coeffs).reshape(-1, 2)
-    assert np.abs(rays - rays_true).max() * spec.focal_px < 3.0  # px, at the image corners at worst
+    from swim_twin.camera import extrinsics
+
+    rvec, tvec = extrinsics(spec)
+    gx, gy = np.meshgrid(np.linspace(-0.10, 0.45, 12), np.linspace(-0.30, 0.30, 13))
+    table = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
+    px_true = cv2.projectPoints(table, rvec, tvec, k_true, d_true)[0].reshape(-1, 2)
+    err_px = np.linalg.norm(cal.table_to_pixel(table) - px_true, axis=1)
+    nolens = np.linalg.norm(cv2.projectPoints(table, rvec, tvec, k_true, np.zeros(5))[0].reshape(-1, 2) - px_true, axis=1)
+    print(f"table window through the calibration vs the true camera: mean {err_px.mean():.2f} px, worst "
+          f"{err_px.max():.2f} px (the true camera without its lens model: worst {nolens.max():.1f} px)")
+    assert err_px.max() < 1.0 and err_px.max() < nolens.max() / 3
     assert np.linalg.norm(cal.camera_position - np.array(spec.position)) < 0.01
     r_err = cv2.Rodrigues(cal.rotation @ camera_rotation(spec))[0]
     assert math.degrees(np.linalg.norm(r_err)) < 0.5

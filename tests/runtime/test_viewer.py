@@ -129,7 +129,9 @@ def test_cli_prints_the_url_and_stopping_it_stops_the_server(rrd, how):
         servers = processes_with(marker)
         assert len(servers) >= 2  # swim-flow view and the rerun server it started
         proc.send_signal(how)
-        assert proc.wait(15) == (-signal.SIGKILL if how == signal.SIGKILL else 0), proc.stderr.read()
+        # stop() gives the server 5 s to take SIGTERM, then 5 s more after SIGKILL; on a loaded
+        # 2-core machine the whole took > 15 s once (of many runs)
+        assert proc.wait(30) == (-signal.SIGKILL if how == signal.SIGKILL else 0), proc.stderr.read()
         deadline = time.monotonic() + 10
         while processes_with(marker) and time.monotonic() < deadline:
             time.sleep(0.1)
