@@ -96,6 +96,11 @@ class DiffusionConfig:
     noise_samples: int = 8
     loss_weighting: Literal["min_snr", "uniform"] = "min_snr"
     min_snr_gamma: float = 5.0
+    # Classifier-free guidance, against a head that ignores h_t where the modes part (which side to
+    # bend: docs/policy.md): train with the condition replaced by a learned null one with probability
+    # cond_dropout, sample with eps_null + guidance_scale * (eps_cond - eps_null). 0 / 1: off.
+    cond_dropout: float = 0.0
+    guidance_scale: float = 1.0
 
 
 @dataclass
@@ -227,6 +232,12 @@ class SwimVLAConfig:
         pos("diffusion.noise_samples", d.noise_samples)
         if d.min_snr_gamma <= 0:
             raise ConfigError(f"diffusion.min_snr_gamma must be > 0, got {d.min_snr_gamma}")
+        if not 0.0 <= d.cond_dropout < 1.0:
+            raise ConfigError(f"diffusion.cond_dropout must be in [0, 1), got {d.cond_dropout}")
+        if d.guidance_scale <= 0:
+            raise ConfigError(f"diffusion.guidance_scale must be > 0, got {d.guidance_scale}")
+        if d.guidance_scale != 1.0 and d.cond_dropout == 0.0:
+            raise ConfigError("diffusion.guidance_scale != 1 needs diffusion.cond_dropout > 0 (a trained null condition)")
         if self.vsp.weight < 0:
             raise ConfigError(f"vsp.weight must be >= 0, got {self.vsp.weight}")
         pos("vsp.hidden_size", self.vsp.hidden_size)

@@ -84,9 +84,12 @@ class DiffusionHead(nn.Module):
     channels; h_t enters through FiLM after one projection that ``condition`` computes once.
     """
 
-    def __init__(self, trunk_dim: int, horizon: int, action_dim: int, hidden_dim: int, num_blocks: int, time_dim: int) -> None:
+    def __init__(self, trunk_dim: int, horizon: int, action_dim: int, hidden_dim: int, num_blocks: int, time_dim: int,
+                 null_condition: bool = False) -> None:
         super().__init__()
         self.horizon, self.action_dim, self.time_dim = horizon, action_dim, time_dim
+        # the learned "no condition" of classifier-free guidance (only when it is trained)
+        self.null_cond = nn.Parameter(torch.zeros(hidden_dim)) if null_condition else None
         self.cond_norm = nn.LayerNorm(trunk_dim)
         self.cond_proj = nn.Sequential(nn.Linear(horizon * trunk_dim, hidden_dim), nn.GELU(), nn.Linear(hidden_dim, hidden_dim))
         self.time_mlp = nn.Sequential(nn.Linear(time_dim, hidden_dim), nn.GELU(), nn.Linear(hidden_dim, hidden_dim))

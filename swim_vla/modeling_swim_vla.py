@@ -176,7 +176,7 @@ class SwimVLAModel(nn.Module):
         self.modality = nn.Parameter(torch.zeros(4, d))  # image / text / proprio / query type embeddings
         if cfg.head.kind == "diffusion":
             self.head = DiffusionHead(d, cfg.horizon, cfg.action_dim, cfg.head.hidden_size, cfg.head.num_blocks,
-                                      cfg.head.time_embed_dim)
+                                      cfg.head.time_embed_dim, null_condition=cfg.diffusion.cond_dropout > 0)
         else:
             self.head = L1RegressionHead(d, cfg.head.hidden_size, cfg.action_dim, cfg.head.num_blocks)
         self.has_vsp = cfg.use_vsp if with_vsp is None else with_vsp
@@ -250,7 +250,11 @@ class SwimVLAModel(nn.Module):
         if self.cfg.head.kind == "diffusion":
             dc = self.cfg.diffusion
             K = dc.noise_samples  # K (n, eps) draws per item share one h_t: only the small head repeats
-            cond = self.head.condition(h).repeat(K, 1)
+            cond = self.head.condition(h)
+            if dc.cond_dropout > 0:  # classifier-free guidance: learn the unconditional eps too
+                drop = torch.rand(cond.shape[0], device=cond.device) < dc.cond_dropout
+                cond = torch.where(drop[:, None], self.head.null_cond.to(cond.dtype).expand_as(cond), cond)
+            cond = cond.repeat(K, 1)
             a0 = actions.float().repeat(K, 1, 1)
             mk = m.repeat(K, 1, 1)
             noise = torch.randn_like(a0)
@@ -292,8 +296,17 @@ class SwimVLAModel(nn.Module):
         h = self.encode(images, instructions, tendons)
         if self.cfg.head.kind == "diffusion":
             cond = self.head.condition(h)
-            a = self.scheduler.sample(lambda x, n: self.head(x.to(cond.dtype), n, cond),
-                                      (h.shape[0], self.cfg.horizon, self.cfg.action_dim), generator, h.device)
+            w = self.cfg.diffusion.guidance_scale
+            if w != 1.0 and self.head.null_cond is not None:
+                both = torch.cat([cond, self.head.null_cond.to(cond.dtype).expand_as(cond)])
+
+                def eps_fn(x, n):  # one batched pass for the conditional and the null condition
+                    e_c, e_u = self.head(x.repeat(2, 1, 1).to(cond.dtype), n.repeat(2), both).chunk(2)
+                    return e_u + w * (e_c - e_u)
+            else:
+                def eps_fn(x, n):
+                    return self.head(x.to(cond.dtype), n, cond)
+            a = self.scheduler.sample(eps_fn, (h.shape[0], self.cfg.horizon, self.cfg.action_dim), generator, h.device)
         else:
             a = self.head(h).float()
         a = a.float().clamp(-1.0, 1.0)

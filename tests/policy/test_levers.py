@@ -91,3 +91,35 @@ def test_mirror_needs_a_dataset_with_scene_specs(tmp_path):
     cfg = tiny_config("openvla_oft", **{"train.augment.mirror": True})
     with pytest.raises(ConfigError, match="mirror needs a demonstration dataset"):
         train(cfg, tmp_path / "run", dataset=SyntheticDemoDataset(8), steps=1, progress=False)
+
+
+def test_classifier_free_guidance_trains_a_null_condition_and_steers_samples():
+    cfg = tiny_config("swim_vla_no_vsp", **{"diffusion.cond_dropout": 0.5, "diffusion.guidance_scale": 1.0})
+    ds = SyntheticDemoDataset(8, seed=4)
+    torch.manual_seed(0)
+    model = SwimVLAModel(cfg)
+    assert model.head.null_cond is not None and model.head.null_cond.requires_grad
+    b = _batch_to(collate([ds[i] for i in range(8)]), torch.device("cpu"), normalizers_from_stats(ds.stats))
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
+    for _ in range(3):  # the head's output layer starts at zero: nothing upstream has a gradient at step 0
+        opt.zero_grad()
+        out = model(b["images"], b["instructions"], b["tendons"], b["actions"], b["action_mask"], b["anchors"])
+        out["loss"].backward()
+        opt.step()
+    assert float(model.head.null_cond.grad.abs().sum()) > 0  # the dropped items train the null condition
+    with torch.no_grad():
+        model.head.null_cond.normal_()
+    g = lambda: torch.Generator().manual_seed(1)  # noqa: E731
+    plain, _ = model.eval().predict_normalized(b["images"], b["instructions"], b["tendons"], g())
+    model.cfg.diffusion.guidance_scale = 1.0
+    again, _ = model.predict_normalized(b["images"], b["instructions"], b["tendons"], g())
+    torch.testing.assert_close(plain, again)
+    model.cfg.diffusion.guidance_scale = 3.0
+    guided, _ = model.predict_normalized(b["images"], b["instructions"], b["tendons"], g())
+    assert not torch.allclose(plain, guided) and torch.isfinite(guided).all()
+    # the checkpoint format carries the null condition; configs refuse guidance without it
+    with pytest.raises(ConfigError, match="needs diffusion.cond_dropout > 0"):
+        tiny_config("swim_vla", **{"diffusion.guidance_scale": 2.0})
+    with pytest.raises(ConfigError, match="cond_dropout"):
+        tiny_config("swim_vla", **{"diffusion.cond_dropout": 1.0})
+    assert SwimVLAModel(tiny_config("swim_vla")).head.null_cond is None  # old checkpoints: unchanged tensors
