@@ -16,12 +16,9 @@ from policy_helpers import tiny_config  # noqa: E402
 
 
 @pytest.fixture(scope="module")
-def setup(tmp_path_factory):
-    from swim_demos.generate import GenerateConfig, generate
-
+def setup(tmp_path_factory, packing_demos):
     root = tmp_path_factory.mktemp("bench")
-    generate(GenerateConfig(out=str(root / "demos"), tasks=("packing",), conditions=1, workers=1,
-                            n_per_condition=2, progress=False))
+    (root / "demos").symlink_to(packing_demos, target_is_directory=True)
     configs = root / "configs"
     configs.mkdir()
     for m in ("swim_vla", "openvla_oft"):

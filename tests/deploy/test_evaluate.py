@@ -16,14 +16,11 @@ from policy_helpers import tiny_config  # noqa: E402
 
 
 @pytest.fixture(scope="module")
-def tiny_policy(tmp_path_factory):
-    from swim_demos.generate import GenerateConfig, generate
+def tiny_policy(tmp_path_factory, packing_demos):
     from swim_vla.train import train
 
     root = tmp_path_factory.mktemp("eval")
-    generate(GenerateConfig(out=str(root / "demos"), tasks=("packing",), conditions=1, workers=1,
-                            n_per_condition=2, progress=False))
-    res = train(tiny_config("swim_vla", **{"train.batch_size": 4}), root / "run", data_dir=root / "demos",
+    res = train(tiny_config("swim_vla", **{"train.batch_size": 4}), root / "run", data_dir=packing_demos,
                 steps=3, progress=False)
     return Path(res["policy"])
 
