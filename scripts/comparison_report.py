@@ -43,7 +43,7 @@ def report(trials_root: Path) -> str:
         n[cell] = n.get(cell, 0) + len(load_results(d))
     sizes = sorted(set(n.values()))
     out = [f"Trials: `scripts/run_comparison.sh` (one trial at a time; the twin lays out held-out conditions "
-           f"0-{max(sizes) - 1} of each task with hand-placement error; the shipped checkpoint in both deployments); "
+           f"0-{max(sizes) - 1} of each task with hand-placement error; the same policy checkpoint in both deployments); "
            f"{'/'.join(map(str, sizes))} trials per cell.", "", table_of(dirs).rstrip(), ""]
     failed = []
     for d in dirs:

@@ -28,8 +28,8 @@ def test_the_shipped_checkpoint_is_a_diagnostics_swim_vla_in_fp16():
 
 
 def test_the_shipped_checkpoint_grasps_held_out_objects(tmp_path):
-    """A short held-out check: the first 4 grasping test conditions (all 4 succeed in the full
-    evaluation; a broken checkpoint grasps none). One success is required, not a rate."""
+    """A short held-out check: the first 4 grasping test conditions (2 of them, 0 and 3, succeed in
+    the full evaluation; a broken checkpoint grasps none). One success is required, not a rate."""
     out = tmp_path / "eval"
     r = subprocess.run([sys.executable, "-m", "swim_flow.cli", "eval", "--policy", str(SHIPPED), "--out", str(out),
                         "--task", "grasping", "--conditions", "4", "--no-progress"],
