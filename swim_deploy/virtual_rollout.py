@@ -72,14 +72,14 @@ def virtual_rollout(
     renders = env.render_enabled
     try:
         return _rollout(policy, spec, env, execute_steps, max_steps, stop_on_success, seed, on_step, on_query,
-                        render_between_queries)
+                        render_between_queries, renders)
     finally:
-        env.render_enabled = renders
+        env.render_enabled = renders  # left as it was, whatever happens inside
 
 
-def _rollout(policy, spec, env, execute_steps, max_steps, stop_on_success, seed, on_step, on_query,
-             render_between_queries) -> RolloutResult:
-    renders = env.render_enabled
+def _rollout(policy: ChunkPolicy, spec: SceneSpec, env: SpiRobEnv, execute_steps: int, max_steps: int,
+             stop_on_success: bool, seed: int, on_step, on_query, render_between_queries: bool,
+             renders: bool) -> RolloutResult:
     obs = env.reset(spec)
     executed: list[np.ndarray] = []
     anchors: list[np.ndarray] = []
