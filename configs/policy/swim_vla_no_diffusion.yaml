@@ -1,3 +1,6 @@
+# swim_vla_no_diffusion: the paper-table method with the shipped recipe (docs/policy.md, fourth run): mirrored demos,
+# target-grounding head (weight 0.15, training only), random shifts of +-4 px. The same levers in
+# all four configs, so the table compares what the paper compares (VSP, diffusion head).
 name: swim_vla_no_diffusion
 horizon: 15
 action_dim: 2
@@ -63,4 +66,10 @@ train:
   log_every: 10
   num_workers: 0
   seed: 0
+  augment:
+    mirror: true
+    shift_px: 4
 version: 1
+grounding:
+  weight: 0.15
+  hidden_size: 512

@@ -1,0 +1,129 @@
+"""The target locator: FiLM conv net + spatial softmax that finds the named object (docs/policy.md)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from swim_vla.checkpoint import save_checkpoint
+from swim_vla.configuration_swim_vla import ConfigError
+from swim_vla.locator import TargetLocator, keypoint_features
+from swim_vla.modeling_swim_vla import SwimVLAModel
+from swim_vla.normalization import normalizers_from_stats
+from swim_vla.policy import Policy
+from swim_vla.synthetic import SyntheticDemoDataset
+from swim_vla.train import _batch_to, collate
+
+from policy_helpers import tiny_config
+
+LOCATOR = {"locator.enabled": True, "locator.image_size": 32, "locator.channels": 8, "locator.keypoints": 2,
+           "locator.fourier_bands": 4}
+
+
+class _Peak(nn.Module):
+    """Stands in for the 1x1 read-out: one keypoint map peaked at (row, col)."""
+
+    def __init__(self, side: int, row: int, col: int) -> None:
+        super().__init__()
+        self.side, self.row, self.col = side, row, col
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        m = torch.full((x.shape[0], 1, self.side, self.side), -50.0)
+        m[:, :, self.row, self.col] = 50.0
+        return m
+
+
+def test_spatial_softmax_reads_u_as_the_column_and_v_as_the_row():
+    loc = TargetLocator(text_dim=4, image_size=64, channels=8, keypoints=1)
+    loc.to_maps = _Peak(16, row=2, col=11)
+    kp = loc(torch.zeros(3, 3, 64, 64), torch.zeros(3, 4))
+    torch.testing.assert_close(kp, torch.tensor([[(11 + 0.5) / 16, (2 + 0.5) / 16]]).expand(3, 1, 2))
+    f = keypoint_features(kp, bands=3)
+    assert f.shape == (3, 1, 2 + 12) and torch.isfinite(f).all()
+
+
+def _blobs(n: int, g: torch.Generator, cols: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Images with a red and a blue 6-px square; the text vector names one; the label is its centre."""
+    img = torch.full((n, 3, 48, 48), -1.0)
+    text = torch.zeros(n, 2)
+    uv = torch.zeros(n, 2)
+    for i in range(n):
+        pos = []
+        while len(pos) < 2:
+            r, c = (int(torch.randint(3, 39, (1,), generator=g)), int(torch.randint(cols[0], cols[1], (1,), generator=g)))
+            if all(abs(r - a) > 8 or abs(c - b) > 8 for a, b in pos):
+                pos.append((r, c))
+        for k, (r, c) in enumerate(pos):
+            img[i, 0 if k == 0 else 2, r : r + 6, c : c + 6] = 1.0
+        which = int(torch.randint(0, 2, (1,), generator=g))
+        text[i, which] = 1.0
+        r, c = pos[which]
+        uv[i] = torch.tensor([(c + 3) / 48, (r + 3) / 48])
+    return img, text, uv
+
+
+def test_locator_finds_the_named_object_in_places_it_was_never_trained_on():
+    """Translation equivariance, the reason for a conv locator: train with both objects in the
+    left half of the image, test with them in the right half."""
+    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(0)
+    loc = TargetLocator(text_dim=2, image_size=48, channels=8, keypoints=1)
+    opt = torch.optim.Adam(loc.parameters(), lr=3e-3)
+    for _ in range(300):
+        img, text, uv = _blobs(16, g, cols=(3, 18))
+        loss = (loc(img, text)[:, 0] - uv).norm(dim=-1).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    img, text, uv = _blobs(64, g, cols=(24, 39))
+    with torch.no_grad():
+        err_px = ((loc(img, text)[:, 0] - uv).norm(dim=-1) * 48).mean()
+        swapped = ((loc(img, 1 - text)[:, 0] - uv).norm(dim=-1) * 48).mean()
+    assert err_px < 4.0, float(err_px)  # found, where it never saw an object
+    assert swapped > 8.0, float(swapped)  # and it is the instruction that says which one
+
+
+def test_locator_is_supervised_by_the_grounding_loss_and_ships_with_the_policy(tmp_path):
+    cfg = tiny_config("swim_vla", **LOCATOR, **{"grounding.weight": 1.0})
+    assert not cfg.use_grounding  # the MLP grounding head is replaced, not added
+    ds = SyntheticDemoDataset(8, seed=4)
+    torch.manual_seed(0)
+    model = SwimVLAModel(cfg)
+    assert model.grounding is None and model.param_counts()["locator"] > 0
+    norms = normalizers_from_stats(ds.stats)
+    b = _batch_to(collate([ds[i] for i in range(8)]), torch.device("cpu"), norms)
+    opt = torch.optim.AdamW(model.parameters(), lr=2e-3)
+    px = []
+    for _ in range(60):
+        out = model(b["images"], b["instructions"], b["tendons"], b["actions"], b["action_mask"], b["anchors"],
+                    b["target_uv"])
+        opt.zero_grad()
+        out["loss"].backward()
+        opt.step()
+        px.append(float(out["ground_px"]))
+    assert np.mean(px[-5:]) < 0.5 * px[0], (px[0], px[-5:])
+    assert model.locator.to_maps.weight.grad is not None and float(model.locator_to_head.weight.grad.abs().sum()) > 0
+    model.eval()
+    dep = Policy.load(save_checkpoint(model, tmp_path / "dep", norms, ds.fingerprint, "deployable"))
+    assert any(k.startswith("locator.") for k in dep.meta["shapes"])  # on the action path: deployed
+    it = ds[0]
+    with torch.no_grad():
+        want, _ = model.predict_normalized(b["images"][:1], b["instructions"][:1], b["tendons"][:1],
+                                           torch.Generator().manual_seed(0))
+    got = dep.predict(it["image"], it["instruction"], it["tendons"], seed=0).commands
+    np.testing.assert_allclose(got, dep.normalizers["commands"].unnormalize(want).numpy()[0], atol=1e-5)
+
+
+def test_locator_keys_are_validated():
+    with pytest.raises(ConfigError, match="locator.image_size"):
+        tiny_config("swim_vla", **{**LOCATOR, "locator.image_size": 30})
+    with pytest.raises(ConfigError, match="locator.keypoints"):
+        tiny_config("swim_vla", **{**LOCATOR, "locator.keypoints": 0})
+    d = tiny_config("swim_vla").to_dict()
+    d["locator"]["enbled"] = True
+    from swim_vla.configuration_swim_vla import SwimVLAConfig
+
+    with pytest.raises(ConfigError, match="unknown key locator.enbled"):
+        SwimVLAConfig.from_dict(d)
