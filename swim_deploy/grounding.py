@@ -47,6 +47,8 @@ class GroundingRow:
     renamed_chosen: Optional[int] = None  # the first chunk's side under the renamed instruction
     success: Optional[bool] = None  # from an evaluation's results.jsonl, when given
     sequence_side: Optional[int] = None  # side of that rollout's whole command sequence U
+    located_px: Optional[float] = None  # error of the policy's own target estimate (locator / grounding head), px
+    located_side: Optional[int] = None  # side of the robot's axis that estimate lies on (+1 left)
 
     @property
     def right_side(self) -> bool:
@@ -95,6 +97,14 @@ def diagnose(policy_dir: str | Path, tasks: tuple[str, ...] = ("packing", "reach
             others = [o for o in spec.objects if o is not tgt and o.y * tgt.y < 0 and abs(o.y) > AXIS_BAND
                       and o.name != tgt.name]
             row.other_side_object = bool(others)
+            est = policy.locate(obs.image, spec.instruction, obs.tendon_lengths)
+            if est is not None:
+                true = env.project(np.array([[tgt.x, tgt.y]]), z=tgt.height)[0]
+                axis_u = float(env.project(np.array([[tgt.x, 0.0]]), z=tgt.height)[0][0])
+                row.located_px = float(np.linalg.norm((est - true) * np.array(obs.image.shape[1::-1])))
+                # image u grows towards -y (the robot's right) or +y: take the sign from the true target
+                sgn = np.sign(true[0] - axis_u) * (1 if tgt.y > 0 else -1)
+                row.located_side = int(np.sign(est[0] - axis_u) * sgn) if est[0] != axis_u else 0
             if others and tgt.name in spec.instruction:
                 other = max(others, key=lambda o: abs(o.y))
                 text = spec.instruction.replace(tgt.name, other.name)
@@ -141,6 +151,18 @@ def report(rows: list[GroundingRow], title: str) -> str:
                    + f" | {sum(r.success for r in rs)}/{len(rs)} | {sum(r.success for r in ws)}/{len(ws)} | "
                    + _seq(sel) + " |")
     out.append("")
+    loc = [r for r in rows if r.located_px is not None]
+    if loc:
+        out += ["The policy's own estimate of where the named target is (locator keypoint or grounding head), "
+                "on the reset observation:", "",
+                "| task | median error px | mean error px | estimate on the target's side |", "|---|---|---|---|"]
+        for t in tasks:
+            sel = [r for r in loc if r.task == t]
+            if sel:
+                e = np.array([r.located_px for r in sel])
+                out.append(f"| {t} | {np.median(e):.1f} | {e.mean():.1f} | "
+                           f"{sum(r.located_side == r.wanted for r in sel)}/{len(sel)} |")
+        out.append("")
     for label, key in (("wanted side", lambda r: "left" if r.wanted > 0 else "right"),
                        ("target shape", lambda r: r.shape), ("target colour", lambda r: r.colour),
                        ("target bearing", lambda r: _bearing_bin(r.bearing_deg)),

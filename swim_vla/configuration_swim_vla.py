@@ -125,6 +125,26 @@ class GroundingConfig:
 
 
 @dataclass
+class LocatorConfig:
+    """Target locator: a small conv net whose features the instruction modulates (FiLM), read out
+    by a spatial softmax into keypoints (u, v) that enter the trunk as tokens and the action head
+    directly.
+
+    Why: the ViT's pooled h_t does not find the named object in held-out layouts (docs/policy.md,
+    sixth run), and the policy bends to a side the noise decides. Convolution + spatial softmax
+    is translation-equivariant: an object recognised in one place is recognised in any. When
+    enabled, the grounding loss (``grounding.weight``) supervises keypoint 0 with the named
+    target's position, in place of the MLP grounding head; the locator ships with the policy.
+    """
+
+    enabled: bool = False
+    image_size: int = 128  # input resolution of the conv net (the 256-px frame is resized)
+    channels: int = 32  # width of the first stage; later stages use 2x
+    keypoints: int = 4  # keypoint 0 is the supervised target; the rest are free (Diffusion Policy style)
+    fourier_bands: int = 8  # sin/cos bands of each keypoint's (u, v) embedding
+
+
+@dataclass
 class AugmentConfig:
     """Training-time data augmentation; both keep every label consistent with the image."""
 
@@ -164,6 +184,7 @@ class SwimVLAConfig:
     diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
     vsp: VSPConfig = field(default_factory=VSPConfig)
     grounding: GroundingConfig = field(default_factory=GroundingConfig)
+    locator: LocatorConfig = field(default_factory=LocatorConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     version: int = CONFIG_VERSION
 
@@ -186,7 +207,8 @@ class SwimVLAConfig:
 
     @property
     def use_grounding(self) -> bool:
-        return self.grounding.weight > 0
+        """The MLP grounding head on h_t (training only); the locator replaces it when enabled."""
+        return self.grounding.weight > 0 and not self.locator.enabled
 
     # ---------------------------------------------------------------- validation
     def validate(self) -> "SwimVLAConfig":
@@ -245,6 +267,11 @@ class SwimVLAConfig:
         if self.grounding.weight < 0:
             raise ConfigError(f"grounding.weight must be >= 0, got {self.grounding.weight}")
         pos("grounding.hidden_size", self.grounding.hidden_size)
+        lc = self.locator
+        for k in ("image_size", "channels", "keypoints", "fourier_bands"):
+            pos(f"locator.{k}", getattr(lc, k))
+        if lc.image_size % 4:
+            raise ConfigError(f"locator.image_size must be a multiple of 4 (two stride-2 stages), got {lc.image_size}")
         tr = self.train
         for k in ("steps", "batch_size", "checkpoint_every", "log_every"):
             pos(f"train.{k}", getattr(tr, k))

@@ -3,7 +3,7 @@
 Token sequence fed to a Llama trunk with bidirectional attention (4-D float mask, zeros where a
 key may be attended, a large negative value only on padded instruction tokens):
 
-    [ image patch tokens | instruction tokens | tendon (proprio) token | H action-query tokens ]
+    [ image patch tokens | instruction tokens | tendon (proprio) token | (K locator keypoint tokens) | H action-query tokens ]
 
 h_t is the final hidden state of the H action-query tokens (B, H, D), as in OpenVLA-OFT's
 parallel decoding. Inputs here are already normalised (tendons, actions) — the Policy and the
@@ -22,6 +22,7 @@ from torch import nn
 from .configuration_swim_vla import SwimVLAConfig
 from .diffusion import DDIMScheduler
 from .heads import DiffusionHead, L1RegressionHead, VSPHead
+from .locator import TargetLocator, keypoint_features
 
 MINILM_DIM = 384
 
@@ -183,16 +184,24 @@ class SwimVLAModel(nn.Module):
         self.vsp = VSPHead(d, cfg.vsp.hidden_size, cfg.vsp.num_anchors) if self.has_vsp else None
         self.has_grounding = cfg.use_grounding if with_grounding is None else with_grounding
         self.grounding = VSPHead(d, cfg.grounding.hidden_size, 1) if self.has_grounding else None
+        self.locator = None
+        if cfg.locator.enabled:  # part of the action path: ships with the deployable checkpoint
+            lc = cfg.locator
+            kf = 2 + 4 * lc.fourier_bands
+            self.locator = TargetLocator(d, lc.image_size, lc.channels, lc.keypoints)
+            self.locator_embed = nn.Sequential(nn.Linear(kf, d), nn.GELU(), nn.Linear(d, d))
+            self.locator_type = nn.Parameter(torch.zeros(d))
+            self.locator_to_head = nn.Linear(lc.keypoints * kf, d)  # keypoints reach the action head directly
         dc = cfg.diffusion
         self.scheduler = DDIMScheduler(dc.num_train_steps, dc.num_inference_steps, dc.clip_sample, dc.clip_sample_range,
                                        dc.set_alpha_to_one)
         self.register_buffer("mean", torch.tensor([0.5, 0.5, 0.5]).view(1, 3, 1, 1), persistent=False)
 
     # ------------------------------------------------------------------ encoder f_theta
-    def preprocess(self, images: torch.Tensor) -> torch.Tensor:
+    def preprocess(self, images: torch.Tensor, size: Optional[int] = None) -> torch.Tensor:
         """uint8 (B, 256, 256, 3) -> float (B, 3, S, S) in [-1, 1], resized with antialiasing."""
         x = images.permute(0, 3, 1, 2).float().div_(255.0)
-        s = self.cfg.vision.image_size
+        s = size or self.cfg.vision.image_size
         if x.shape[-1] != s or x.shape[-2] != s:
             x = F.interpolate(x, size=(s, s), mode="bilinear", antialias=True, align_corners=False)
         return (x - self.mean) / 0.5
@@ -219,14 +228,27 @@ class SwimVLAModel(nn.Module):
 
     def encode(self, images: torch.Tensor, instructions: Sequence[str], tendons: torch.Tensor) -> torch.Tensor:
         """h_t = f_theta(I, l, Ten): (B, H, D). ``tendons`` are normalised."""
+        return self.encode_all(images, instructions, tendons)[0]
+
+    def encode_all(self, images: torch.Tensor, instructions: Sequence[str], tendons: torch.Tensor
+                   ) -> tuple[torch.Tensor, torch.Tensor, Optional[torch.Tensor]]:
+        """(h_t, what the action head reads, locator keypoints (B, K, 2) or None). Without a
+        locator the action head reads h_t itself."""
         B = images.shape[0]
         patches = self.vision(pixel_values=self.preprocess(images)).last_hidden_state
         img = self.vision_proj(patches) + self.modality[0]
         txt, valid = self._text_tokens(instructions, images.device)
+        kp = kf = None
+        extra = []
+        if self.locator is not None:
+            pooled = (txt * valid[..., None]).sum(1) / valid.sum(1, keepdim=True)
+            kp = self.locator(self.preprocess(images, self.cfg.locator.image_size), pooled)
+            kf = keypoint_features(kp, self.cfg.locator.fourier_bands)
+            extra = [self.locator_embed(kf) + self.locator_type]
         txt = txt + self.modality[1]
         prop = self.proprio_proj(tendons.float())[:, None] + self.modality[2]
         q = (self.action_queries + self.modality[3]).expand(B, -1, -1)
-        x = torch.cat([img, txt, prop, q], dim=1)
+        x = torch.cat([img, txt, prop, *extra, q], dim=1)
         S = x.shape[1]
         keep = torch.ones(B, S, dtype=torch.bool, device=x.device)
         keep[:, img.shape[1] : img.shape[1] + txt.shape[1]] = valid
@@ -236,7 +258,9 @@ class SwimVLAModel(nn.Module):
         # positions skip padded text tokens, so a query's h_t does not depend on its batch mates
         pos = (keep.long().cumsum(1) - 1).clamp(min=0)
         out = self.trunk(inputs_embeds=x, attention_mask=mask, position_ids=pos).last_hidden_state
-        return out[:, -self.cfg.horizon :]
+        h = out[:, -self.cfg.horizon :]
+        h_act = h if kf is None else h + self.locator_to_head(kf.flatten(1))[:, None]
+        return h, h_act, kp
 
     # ------------------------------------------------------------------ training
     def forward(self, images: torch.Tensor, instructions: Sequence[str], tendons: torch.Tensor, actions: torch.Tensor,
@@ -244,13 +268,13 @@ class SwimVLAModel(nn.Module):
                 target_uv: Optional[torch.Tensor] = None) -> dict[str, torch.Tensor]:
         """Training losses on normalised actions; masked (padded) steps do not contribute.
         ``target_uv`` (B, 2) is NaN for items whose instruction names no object (no grounding loss)."""
-        h = self.encode(images, instructions, tendons)
+        h, h_act, kp = self.encode_all(images, instructions, tendons)
         m = action_mask.float()[..., None]
         denom = (m.sum() * actions.shape[-1]).clamp(min=1.0)
         if self.cfg.head.kind == "diffusion":
             dc = self.cfg.diffusion
             K = dc.noise_samples  # K (n, eps) draws per item share one h_t: only the small head repeats
-            cond = self.head.condition(h)
+            cond = self.head.condition(h_act)
             if dc.cond_dropout > 0:  # classifier-free guidance: learn the unconditional eps too
                 drop = torch.rand(cond.shape[0], device=cond.device) < dc.cond_dropout
                 cond = torch.where(drop[:, None], self.head.null_cond.to(cond.dtype).expand_as(cond), cond)
@@ -264,7 +288,7 @@ class SwimVLAModel(nn.Module):
             per_item = (((eps.float() - noise) ** 2) * mk).sum(dim=(1, 2))
             act_loss = (per_item * w).sum() / (denom * K)
         else:
-            pred = self.head(h)
+            pred = self.head(h_act)
             act_loss = ((pred.float() - actions.float()).abs() * m).sum() / denom
         out = {"action_loss": act_loss, "loss": act_loss}
         if self.vsp is not None and anchors is not None:
@@ -276,10 +300,11 @@ class SwimVLAModel(nn.Module):
             out["vsp_loss"], out["vsp_px"] = vsp_loss, px.detach()
             if self.cfg.vsp.weight > 0:
                 out["loss"] = out["loss"] + self.cfg.vsp.weight * vsp_loss
-        if self.grounding is not None and target_uv is not None:
+        where = kp if kp is not None else (self.grounding(h) if self.grounding is not None else None)
+        if where is not None and target_uv is not None:
             has = torch.isfinite(target_uv).all(dim=-1)
             if bool(has.any()):
-                diff = self.grounding(h)[:, 0].float()[has] - target_uv.float()[has]
+                diff = where[:, 0].float()[has] - target_uv.float()[has]
                 g_loss = diff.norm(dim=-1).mean()
                 W = self.cfg.image_shape[1]
                 out["ground_loss"], out["ground_px"] = g_loss, (g_loss * W).detach()
@@ -293,9 +318,9 @@ class SwimVLAModel(nn.Module):
                            generator: Optional[torch.Generator] = None, with_anchors: bool = False
                            ) -> tuple[torch.Tensor, Optional[torch.Tensor]]:
         """Normalised command chunk (B, H, A) in [-1, 1] (and anchors); h_t computed once."""
-        h = self.encode(images, instructions, tendons)
+        h, h_act, _ = self.encode_all(images, instructions, tendons)
         if self.cfg.head.kind == "diffusion":
-            cond = self.head.condition(h)
+            cond = self.head.condition(h_act)
             w = self.cfg.diffusion.guidance_scale
             if w != 1.0 and self.head.null_cond is not None:
                 both = torch.cat([cond, self.head.null_cond.to(cond.dtype).expand_as(cond)])
@@ -308,7 +333,7 @@ class SwimVLAModel(nn.Module):
                     return self.head(x.to(cond.dtype), n, cond)
             a = self.scheduler.sample(eps_fn, (h.shape[0], self.cfg.horizon, self.cfg.action_dim), generator, h.device)
         else:
-            a = self.head(h).float()
+            a = self.head(h_act).float()
         a = a.float().clamp(-1.0, 1.0)
         anchors = self.vsp(h).float() if (with_anchors and self.vsp is not None) else None
         return a, anchors
@@ -318,7 +343,8 @@ class SwimVLAModel(nn.Module):
         out = {k: sum(p.numel() for p in m.parameters()) for k, m in groups.items()}
         out["vsp"] = sum(p.numel() for p in self.vsp.parameters()) if self.vsp is not None else 0
         out["grounding"] = sum(p.numel() for p in self.grounding.parameters()) if self.grounding is not None else 0
+        out["locator"] = sum(p.numel() for p in self.locator.parameters()) if self.locator is not None else 0
         out["total"] = sum(p.numel() for p in self.parameters())
-        out["other"] = out["total"] - sum(out[k] for k in ("vision", "trunk", "head", "vsp", "grounding"))
+        out["other"] = out["total"] - sum(out[k] for k in ("vision", "trunk", "head", "vsp", "grounding", "locator"))
         out["trainable"] = sum(p.numel() for p in self.parameters() if p.requires_grad)
         return out

@@ -53,6 +53,11 @@ class Policy:
     def has_anchors(self) -> bool:
         return self.model.vsp is not None
 
+    @property
+    def can_locate(self) -> bool:
+        """True when the checkpoint carries a target locator or (diagnostics) a grounding head."""
+        return self.model.locator is not None or self.model.grounding is not None
+
     # ------------------------------------------------------------------ validation
     def _check(self, image: Any, instruction: Any, tendons: Any) -> tuple[np.ndarray, list[str], np.ndarray, bool]:
         if torch.is_tensor(image):
@@ -112,3 +117,18 @@ class Policy:
             cmds = cmds[0]
             anc = anc[0] if anc is not None else None
         return PolicyOutput(commands=cmds, anchors=anc)
+
+    @torch.no_grad()
+    def locate(self, image: Any, instruction: str, tendon_lengths: Any) -> Optional[np.ndarray]:
+        """Where the policy thinks the named target is: (u, v) in normalised image coordinates, from
+        the locator's keypoint 0 or the grounding head; None when the checkpoint has neither."""
+        if not self.can_locate:
+            return None
+        image, instr, ten, batched = self._check(image, instruction, tendon_lengths)
+        if batched:
+            raise PolicyInputError("locate takes one observation, not a batch")
+        img_t = torch.from_numpy(np.require(image, requirements=["C", "W"])).to(self.device)
+        ten_n = self.normalizers["tendons"].normalize(torch.from_numpy(np.array(ten))).to(self.device)
+        h, _, kp = self.model.encode_all(img_t, instr, ten_n)
+        where = kp if kp is not None else self.model.grounding(h)
+        return where[0, 0].float().cpu().numpy()

@@ -22,7 +22,8 @@ def setup(tmp_path_factory, packing_demos):
     configs = root / "configs"
     configs.mkdir()
     for m in ("swim_vla", "openvla_oft"):
-        tiny_config(m, **{"train.batch_size": 4, "train.checkpoint_every": 2}).save_yaml(configs / f"{m}.yaml")
+        extra = {"locator.enabled": True, "locator.image_size": 32, "locator.channels": 8} if m == "openvla_oft" else {}
+        tiny_config(m, **{"train.batch_size": 4, "train.checkpoint_every": 2}, **extra).save_yaml(configs / f"{m}.yaml")
     return root
 
 
@@ -128,7 +129,12 @@ def test_grounding_report_matches_direct_policy_queries(setup, tmp_path):
         obs = env.reset(spec)
         assert row["chosen"] == chunk_side(pol.predict(obs.image, spec.instruction, obs.tendon_lengths, seed=0).commands)
         assert row["renamed_chosen"] is None or row["renamed_to"] and row["renamed_to"] != spec.target.name
+        # the locator's own target estimate, and its error against the target's true image position
+        est = pol.locate(obs.image, spec.instruction, obs.tendon_lengths)
+        true = env.project(np.array([[spec.target.x, spec.target.y]]), z=spec.target.height)[0]
+        assert row["located_px"] == pytest.approx(float(np.linalg.norm((est - true) * 256)), rel=1e-4)
+        assert row["located_side"] in (-1, 0, 1)
     assert rows[0]["success"] is not None  # condition 0 was in the joined evaluation
     assert rows[1]["success"] is None  # condition 1 was not (that evaluation ran 1 condition)
-    assert "| reaching |" in r.stdout
+    assert "| reaching |" in r.stdout and "estimate on the target's side" in (tmp_path / "g" / "grounding.md").read_text()
     env.close()
