@@ -109,6 +109,12 @@ class DemoDataset:
     def __len__(self) -> int:
         return self._starts[-1]
 
+    def sample_steps(self) -> np.ndarray:
+        """Per flat sample index, its step within its episode."""
+        s = np.asarray(self._starts)
+        n = s[1:] - s[:-1]
+        return np.arange(s[-1]) - np.repeat(s[:-1], n)
+
     def locate(self, index: int) -> tuple[int, int]:
         """(episode number, step) of a flat sample index."""
         if index < 0:

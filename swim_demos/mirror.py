@@ -117,6 +117,12 @@ class MirroredDemos:
     def __len__(self) -> int:
         return len(self.base) + int(self._starts[-1])
 
+    def sample_steps(self) -> np.ndarray:
+        """Per flat sample index (originals first, then mirrors), its step within its episode."""
+        s = self._starts
+        mirrored = np.arange(s[-1]) - np.repeat(s[:-1], s[1:] - s[:-1])
+        return np.concatenate([self.base.sample_steps(), mirrored])
+
     def __getitem__(self, index: int) -> dict[str, Any]:
         index = int(index)
         if index < 0:

@@ -168,6 +168,11 @@ class TrainConfig:
     num_workers: int = 0
     seed: int = 0
     augment: AugmentConfig = field(default_factory=AugmentConfig)
+    # Episode starts drawn start_weight times as often as other samples (1: uniform). Why: at the
+    # reset pose only the image says which way to bend, yet the first start_steps steps are ~8 % of
+    # the samples; everywhere else the body's own bend already says it (docs/policy.md, seventh run).
+    start_weight: float = 1.0
+    start_steps: int = 3
 
 
 @dataclass
@@ -283,6 +288,9 @@ class SwimVLAConfig:
             raise ConfigError("train.min_lr_ratio must be in [0, 1]")
         if tr.grad_clip <= 0:
             raise ConfigError("train.grad_clip must be > 0")
+        if tr.start_weight <= 0:
+            raise ConfigError(f"train.start_weight must be > 0, got {tr.start_weight}")
+        pos("train.start_steps", tr.start_steps)
         if not 0 <= tr.augment.shift_px <= 32:
             raise ConfigError(f"train.augment.shift_px must be in [0, 32], got {tr.augment.shift_px}")
         if self.version != CONFIG_VERSION:

@@ -19,7 +19,7 @@ from typing import Any, Optional
 import numpy as np
 import torch
 import torch.distributed as dist
-from torch.utils.data import DataLoader, DistributedSampler, RandomSampler
+from torch.utils.data import DataLoader, DistributedSampler, RandomSampler, WeightedRandomSampler
 
 from swim_flow.errors import UserError
 
@@ -107,6 +107,16 @@ def _batch_to(batch: dict, device: torch.device, norms, shift_px: int = 0,
     }
 
 
+def start_weights(dataset: Any, cfg: SwimVLAConfig) -> torch.Tensor:
+    """Sampling weight per sample: ``train.start_weight`` for the first ``train.start_steps`` steps of
+    each episode, 1 elsewhere."""
+    if not hasattr(dataset, "sample_steps"):
+        raise ConfigError(f"train.start_weight needs a dataset that knows each sample's step "
+                          f"(swim_demos.DemoDataset), not {type(dataset).__name__}")
+    early = torch.from_numpy(np.asarray(dataset.sample_steps()) < cfg.train.start_steps)
+    return torch.where(early, cfg.train.start_weight, 1.0).double()
+
+
 def train(cfg: SwimVLAConfig, out_dir: str | Path, dataset: Any = None, data_dir: Optional[str | Path] = None,
           steps: Optional[int] = None, resume: bool = False, device: Optional[str] = None,
           progress: bool = True) -> dict[str, Any]:
@@ -160,9 +170,14 @@ def train(cfg: SwimVLAConfig, out_dir: str | Path, dataset: Any = None, data_dir
         net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[dev.index] if dev.type == "cuda" else None)
 
     bs = cfg.train.batch_size
+    if world > 1 and cfg.train.start_weight != 1.0:
+        raise ConfigError("train.start_weight is not supported with several training processes (torchrun)")
     if world > 1:
         sampler = DistributedSampler(dataset, num_replicas=world, rank=rank, shuffle=True, seed=cfg.train.seed,
                                      drop_last=len(dataset) >= bs * world)
+    elif cfg.train.start_weight != 1.0:
+        sampler = WeightedRandomSampler(start_weights(dataset, cfg), num_samples=len(dataset), replacement=True,
+                                        generator=torch.Generator().manual_seed(cfg.train.seed + start))
     else:
         sampler = RandomSampler(dataset, generator=torch.Generator().manual_seed(cfg.train.seed + start))
     loader = DataLoader(dataset, batch_size=bs, sampler=sampler, collate_fn=collate, num_workers=cfg.train.num_workers,

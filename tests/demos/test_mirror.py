@@ -93,3 +93,12 @@ def test_mirrors_in_test_cells_are_dropped_and_the_rest_are_served():
     assert m.stats["commands"]["mean"] == pytest.approx([0.05, 0.05])
     with pytest.raises(IndexError):
         m[len(m)]
+
+
+def test_mirrored_samples_keep_their_step_in_the_episode():
+    specs = [get_condition("reaching", "train", i) for i in range(12)]
+    base = _Base(specs)
+    base.sample_steps = lambda: np.tile(np.arange(3), len(specs))
+    m = MirroredDemos(base)
+    steps = m.sample_steps()
+    assert len(steps) == len(m) and steps.tolist() == [0, 1, 2] * (len(specs) + len(m.kept))

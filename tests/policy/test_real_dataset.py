@@ -49,3 +49,35 @@ def test_train_load_predict_on_real_demo_dataset(packing_dataset, tmp_path):
     again = pol.predict(items[0]["image"], items[0]["instruction"], items[0]["tendons"])
     assert single.commands.shape == (15, 2)
     np.testing.assert_array_equal(single.commands, again.commands)  # seeded DDIM: reproducible query
+
+
+def test_episode_starts_are_drawn_start_weight_times_as_often(packing_dataset, tmp_path):
+    import torch
+
+    from swim_demos.dataset import DemoDataset
+    from swim_vla.train import start_weights, train
+
+    ds = DemoDataset(packing_dataset)
+    steps = ds.sample_steps()
+    assert steps.tolist() == [ds.locate(i)[1] for i in range(len(ds))]  # each sample's step in its episode
+    cfg = tiny_config("swim_vla", **{"train.start_weight": 4.0, "train.start_steps": 2})
+    w = start_weights(ds, cfg)
+    assert w.tolist() == [4.0 if t < 2 else 1.0 for t in steps]
+    draws = torch.multinomial(w, 20000, replacement=True, generator=torch.Generator().manual_seed(0))
+    early = float((torch.from_numpy(steps)[draws] < 2).float().mean())
+    n_early = int((steps < 2).sum())
+    want = 4 * n_early / (4 * n_early + len(ds) - n_early)
+    assert abs(early - want) < 0.02 and early > 2 * n_early / len(ds)
+    res = train(cfg, tmp_path / "run", data_dir=packing_dataset, steps=2, progress=False)  # the sampler runs
+    assert (tmp_path / "run" / "policy").is_dir() and res
+
+
+def test_start_weight_needs_per_sample_steps_and_a_positive_value():
+    from swim_vla.configuration_swim_vla import ConfigError
+    from swim_vla.synthetic import SyntheticDemoDataset
+    from swim_vla.train import start_weights
+
+    with pytest.raises(ConfigError, match="train.start_weight needs a dataset"):
+        start_weights(SyntheticDemoDataset(4), tiny_config("swim_vla", **{"train.start_weight": 3.0}))
+    with pytest.raises(ConfigError, match="train.start_weight must be > 0"):
+        tiny_config("swim_vla", **{"train.start_weight": 0.0})
