@@ -130,6 +130,13 @@ def _steps_of(ckpt: Path) -> Optional[int]:
         return None
 
 
+def _fingerprint_of(ckpt: Path) -> str:
+    try:
+        return str(json.loads((ckpt / "meta.json").read_text()).get("dataset_fingerprint", ""))
+    except (OSError, ValueError):
+        return ""
+
+
 def _identity(ckpt: Path) -> dict:
     """What an evaluation was of: the checkpoint's path, step and weights digest."""
     import hashlib
@@ -203,8 +210,10 @@ def table_markdown(results: list[MethodResult], cfg: BenchmarkConfig, fingerprin
 
 def write_report(results: list[MethodResult], out: Path, cfg: BenchmarkConfig) -> None:
     out.mkdir(parents=True, exist_ok=True)
-    fp = ""
-    if cfg.data and (Path(cfg.data) / "episodes.jsonl").is_file():
+    # what the checkpoints say they were trained on (a mirrored training set carries "+mirror")
+    seen = sorted({_fingerprint_of(Path(r.checkpoint)) for r in results} - {""})
+    fp = ", ".join(seen)
+    if not fp and cfg.data and (Path(cfg.data) / "episodes.jsonl").is_file():
         from swim_demos import format as fmt
 
         fp = fmt.fingerprint_of((Path(cfg.data) / "episodes.jsonl").read_bytes())
