@@ -25,16 +25,18 @@ def test_the_shipped_checkpoint_is_a_diagnostics_swim_vla_in_fp16():
     out = policy.predict(np.full((256, 256, 3), 140, np.uint8), "grasp the green cylinder", [0.4025, 0.4025])
     assert out.commands.shape == (15, 2) and np.isfinite(out.commands).all()
     assert out.commands.min() >= -1e-6 and out.commands.max() <= 0.15 + 1e-6  # q01..q99 of pull-only torques
+    where = policy.locate(np.full((256, 256, 3), 140, np.uint8), "grasp the green cylinder", [0.4025, 0.4025])
+    assert where.shape == (2,) and np.isfinite(where).all() and (0 <= where).all() and (where <= 1).all()  # its locator
 
 
 def test_the_shipped_checkpoint_grasps_held_out_objects(tmp_path):
-    """A short held-out check: the first 4 grasping test conditions (2 of them, 0 and 3, succeed in
-    the full evaluation; a broken checkpoint grasps none). One success is required, not a rate."""
+    """A short held-out check: the first 6 grasping test conditions (2 of them, 3 and 4, succeed
+    in the full evaluation; a broken checkpoint grasps none). One success is required, not a rate."""
     out = tmp_path / "eval"
     r = subprocess.run([sys.executable, "-m", "swim_flow.cli", "eval", "--policy", str(SHIPPED), "--out", str(out),
-                        "--task", "grasping", "--conditions", "4", "--no-progress"],
+                        "--task", "grasping", "--conditions", "6", "--no-progress"],
                        cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     rows = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
-    assert len(rows) == 4
+    assert len(rows) == 6
     assert sum(row["success"] for row in rows) >= 1, [row["reason"] for row in rows]
