@@ -18,3 +18,19 @@ def tiny_config(method: str = "swim_vla", **overrides):
     kw = dict(TINY)
     kw.update(overrides)
     return method_config(method, **kw)
+
+
+def fit_one_batch(model, b, steps: int, lr: float, metric: str) -> list[float]:
+    """AdamW on one fixed batch for ``steps`` steps (grounding targets included); ``metric`` per step."""
+    import torch
+
+    opt = torch.optim.AdamW(model.parameters(), lr=lr)
+    out_metric = []
+    for _ in range(steps):
+        out = model(b["images"], b["instructions"], b["tendons"], b["actions"], b["action_mask"], b["anchors"],
+                    b["target_uv"])
+        opt.zero_grad()
+        out["loss"].backward()
+        opt.step()
+        out_metric.append(float(out[metric]))
+    return out_metric

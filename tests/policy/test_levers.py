@@ -15,7 +15,7 @@ from swim_vla.policy import Policy
 from swim_vla.synthetic import SyntheticDemoDataset
 from swim_vla.train import _batch_to, collate, train
 
-from policy_helpers import tiny_config
+from policy_helpers import fit_one_batch, tiny_config
 
 
 def test_grounding_head_learns_the_named_target_and_packing_is_masked():
@@ -24,15 +24,7 @@ def test_grounding_head_learns_the_named_target_and_packing_is_masked():
     torch.manual_seed(0)
     model = SwimVLAModel(cfg)
     b = _batch_to(collate([ds[i] for i in range(8)]), torch.device("cpu"), normalizers_from_stats(ds.stats))
-    opt = torch.optim.AdamW(model.parameters(), lr=2e-3)
-    px = []
-    for _ in range(150):
-        out = model(b["images"], b["instructions"], b["tendons"], b["actions"], b["action_mask"], b["anchors"],
-                    b["target_uv"])
-        opt.zero_grad()
-        out["loss"].backward()
-        opt.step()
-        px.append(float(out["ground_px"]))
+    px = fit_one_batch(model, b, 150, 2e-3, "ground_px")
     assert px[0] > 20 and np.mean(px[-5:]) < 6.0, (px[0], px[-5:])
     # items with no named target (NaN) take no part: all-NaN gives no grounding loss at all
     nan = torch.full_like(b["target_uv"], float("nan"))

@@ -16,7 +16,7 @@ from swim_vla.policy import Policy
 from swim_vla.synthetic import SyntheticDemoDataset
 from swim_vla.train import _batch_to, collate
 
-from policy_helpers import tiny_config
+from policy_helpers import fit_one_batch, tiny_config
 
 LOCATOR = {"locator.enabled": True, "locator.image_size": 32, "locator.channels": 8, "locator.keypoints": 2,
            "locator.fourier_bands": 4}
@@ -94,15 +94,7 @@ def test_locator_is_supervised_by_the_grounding_loss_and_ships_with_the_policy(t
     assert model.grounding is None and model.param_counts()["locator"] > 0
     norms = normalizers_from_stats(ds.stats)
     b = _batch_to(collate([ds[i] for i in range(8)]), torch.device("cpu"), norms)
-    opt = torch.optim.AdamW(model.parameters(), lr=2e-3)
-    px = []
-    for _ in range(60):
-        out = model(b["images"], b["instructions"], b["tendons"], b["actions"], b["action_mask"], b["anchors"],
-                    b["target_uv"])
-        opt.zero_grad()
-        out["loss"].backward()
-        opt.step()
-        px.append(float(out["ground_px"]))
+    px = fit_one_batch(model, b, 60, 2e-3, "ground_px")
     assert np.mean(px[-5:]) < 0.5 * px[0], (px[0], px[-5:])
     assert model.locator.to_maps.weight.grad is not None and float(model.locator_to_head.weight.grad.abs().sum()) > 0
     model.eval()
