@@ -33,6 +33,13 @@ from swim_demos.stats import load_stats
 DEFAULT_HORIZON = 15
 
 
+def steps_from_starts(starts: Any) -> np.ndarray:
+    """Flat sample index -> its step within its episode, from the episodes' start offsets
+    ``[0, n0, n0 + n1, ...]``."""
+    s = np.asarray(starts)
+    return np.arange(s[-1]) - np.repeat(s[:-1], s[1:] - s[:-1])
+
+
 def _target_uvs(episodes: list[dict[str, Any]]) -> np.ndarray:
     """Per episode, where its named target sits in the nominal camera's image (NaN if the task names
     none, or the episode carries no scene spec)."""
@@ -111,9 +118,7 @@ class DemoDataset:
 
     def sample_steps(self) -> np.ndarray:
         """Per flat sample index, its step within its episode."""
-        s = np.asarray(self._starts)
-        n = s[1:] - s[:-1]
-        return np.arange(s[-1]) - np.repeat(s[:-1], n)
+        return steps_from_starts(self._starts)
 
     def locate(self, index: int) -> tuple[int, int]:
         """(episode number, step) of a flat sample index."""

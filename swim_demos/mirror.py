@@ -119,9 +119,9 @@ class MirroredDemos:
 
     def sample_steps(self) -> np.ndarray:
         """Per flat sample index (originals first, then mirrors), its step within its episode."""
-        s = self._starts
-        mirrored = np.arange(s[-1]) - np.repeat(s[:-1], s[1:] - s[:-1])
-        return np.concatenate([self.base.sample_steps(), mirrored])
+        from swim_demos.dataset import steps_from_starts
+
+        return np.concatenate([self.base.sample_steps(), steps_from_starts(self._starts)])
 
     def __getitem__(self, index: int) -> dict[str, Any]:
         index = int(index)

@@ -100,11 +100,9 @@ def diagnose(policy_dir: str | Path, tasks: tuple[str, ...] = ("packing", "reach
             est = policy.locate(obs.image, spec.instruction, obs.tendon_lengths)
             if est is not None:
                 true = env.project(np.array([[tgt.x, tgt.y]]), z=tgt.height)[0]
-                axis_u = float(env.project(np.array([[tgt.x, 0.0]]), z=tgt.height)[0][0])
                 row.located_px = float(np.linalg.norm((est - true) * np.array(obs.image.shape[1::-1])))
-                # image u grows towards -y (the robot's right) or +y: take the sign from the true target
-                sgn = np.sign(true[0] - axis_u) * (1 if tgt.y > 0 else -1)
-                row.located_side = int(np.sign(est[0] - axis_u) * sgn) if est[0] != axis_u else 0
+                # the estimate back on the table (at the target's height): which side of the axis y = 0
+                row.located_side = int(np.sign(env.unproject(est[None], z=tgt.height)[0, 1]))
             if others and tgt.name in spec.instruction:
                 other = max(others, key=lambda o: abs(o.y))
                 text = spec.instruction.replace(tgt.name, other.name)

@@ -198,10 +198,13 @@ class SwimVLAModel(nn.Module):
         self.register_buffer("mean", torch.tensor([0.5, 0.5, 0.5]).view(1, 3, 1, 1), persistent=False)
 
     # ------------------------------------------------------------------ encoder f_theta
-    def preprocess(self, images: torch.Tensor, size: Optional[int] = None) -> torch.Tensor:
-        """uint8 (B, 256, 256, 3) -> float (B, 3, S, S) in [-1, 1], resized with antialiasing."""
+    def preprocess(self, images: torch.Tensor, sizes: Sequence[int] = ()) -> list[torch.Tensor]:
+        """uint8 (B, 256, 256, 3) -> float (B, 3, S, S) in [-1, 1] for each S in ``sizes`` (default:
+        the vision encoder's), resized with antialiasing; the uint8 -> float pass happens once."""
         x = images.permute(0, 3, 1, 2).float().div_(255.0)
-        s = size or self.cfg.vision.image_size
+        return [self._resized(x, s) for s in (sizes or (self.cfg.vision.image_size,))]
+
+    def _resized(self, x: torch.Tensor, s: int) -> torch.Tensor:
         if x.shape[-1] != s or x.shape[-2] != s:
             x = F.interpolate(x, size=(s, s), mode="bilinear", antialias=True, align_corners=False)
         return (x - self.mean) / 0.5
@@ -235,14 +238,16 @@ class SwimVLAModel(nn.Module):
         """(h_t, what the action head reads, locator keypoints (B, K, 2) or None). Without a
         locator the action head reads h_t itself."""
         B = images.shape[0]
-        patches = self.vision(pixel_values=self.preprocess(images)).last_hidden_state
+        sizes = (self.cfg.vision.image_size,) + ((self.cfg.locator.image_size,) if self.locator is not None else ())
+        pixels = self.preprocess(images, sizes)
+        patches = self.vision(pixel_values=pixels[0]).last_hidden_state
         img = self.vision_proj(patches) + self.modality[0]
         txt, valid = self._text_tokens(instructions, images.device)
         kp = kf = None
         extra = []
         if self.locator is not None:
             pooled = (txt * valid[..., None]).sum(1) / valid.sum(1, keepdim=True)
-            kp = self.locator(self.preprocess(images, self.cfg.locator.image_size), pooled)
+            kp = self.locator(pixels[1], pooled)
             kf = keypoint_features(kp, self.cfg.locator.fourier_bands)
             extra = [self.locator_embed(kf) + self.locator_type]
         txt = txt + self.modality[1]

@@ -98,6 +98,12 @@ class Policy:
             raise PolicyInputError(f"tendon_lengths contain NaN/Inf: {ten.tolist()}")
         return image, instr, ten.reshape(B, -1), batched
 
+    def _tensors(self, image: np.ndarray, ten: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        """Checked inputs -> (uint8 image tensor, normalised tendons) on the policy's device."""
+        img_t = torch.from_numpy(np.require(image, requirements=["C", "W"])).to(self.device)
+        ten_n = self.normalizers["tendons"].normalize(torch.from_numpy(np.array(ten))).to(self.device)
+        return img_t, ten_n
+
     # ------------------------------------------------------------------ predict
     @torch.no_grad()
     def predict(self, image: Any, instruction: str | Sequence[str], tendon_lengths: Any, seed: Optional[int] = None,
@@ -106,8 +112,7 @@ class Policy:
         query is reproducible; pass different seeds to draw different diffusion samples."""
         image, instr, ten, batched = self._check(image, instruction, tendon_lengths)
         g = torch.Generator().manual_seed(self.default_seed if seed is None else int(seed))
-        img_t = torch.from_numpy(np.require(image, requirements=["C", "W"])).to(self.device)
-        ten_n = self.normalizers["tendons"].normalize(torch.from_numpy(np.array(ten))).to(self.device)
+        img_t, ten_n = self._tensors(image, ten)
         a_n, anchors = self.model.predict_normalized(img_t, instr, ten_n, g, with_anchors=return_anchors)
         cmds = self.normalizers["commands"].unnormalize(a_n.cpu()).numpy().astype(np.float32)
         if not np.isfinite(cmds).all():
@@ -127,8 +132,7 @@ class Policy:
         image, instr, ten, batched = self._check(image, instruction, tendon_lengths)
         if batched:
             raise PolicyInputError("locate takes one observation, not a batch")
-        img_t = torch.from_numpy(np.require(image, requirements=["C", "W"])).to(self.device)
-        ten_n = self.normalizers["tendons"].normalize(torch.from_numpy(np.array(ten))).to(self.device)
+        img_t, ten_n = self._tensors(image, ten)
         h, _, kp = self.model.encode_all(img_t, instr, ten_n)
         where = kp if kp is not None else self.model.grounding(h)
         return where[0, 0].float().cpu().numpy()

@@ -133,7 +133,10 @@ def test_grounding_report_matches_direct_policy_queries(setup, tmp_path):
         est = pol.locate(obs.image, spec.instruction, obs.tendon_lengths)
         true = env.project(np.array([[spec.target.x, spec.target.y]]), z=spec.target.height)[0]
         assert row["located_px"] == pytest.approx(float(np.linalg.norm((est - true) * 256)), rel=1e-4)
-        assert row["located_side"] in (-1, 0, 1)
+        # its side, judged in the image: which way of the axis's column the +y half of the table lies
+        axis_u = env.project(np.array([[spec.target.x, 0.0]]), z=spec.target.height)[0, 0]
+        left_u = env.project(np.array([[spec.target.x, 0.1]]), z=spec.target.height)[0, 0]
+        assert row["located_side"] == int(np.sign((est[0] - axis_u) * (left_u - axis_u)))
     assert rows[0]["success"] is not None  # condition 0 was in the joined evaluation
     assert rows[1]["success"] is None  # condition 1 was not (that evaluation ran 1 condition)
     assert "| reaching |" in r.stdout and "estimate on the target's side" in (tmp_path / "g" / "grounding.md").read_text()
