@@ -83,6 +83,7 @@ def run_benchmark(cfg: BenchmarkConfig) -> list[MethodResult]:
             if conf.method != method_config(key).method:
                 raise BenchmarkError(f"--take {key}={ckpt}: that checkpoint is {conf.method!r}, "
                                      f"not {method_config(key).method!r}")
+            _check_taken(key, ckpt, conf, conf_path, cfg.steps)
             train_dir = ckpt.parent
         else:
             if not conf_path.is_file():
@@ -121,6 +122,36 @@ def run_benchmark(cfg: BenchmarkConfig) -> list[MethodResult]:
         results.append(res)
     write_report(results, out, cfg)
     return results
+
+
+def _flat(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def _check_taken(key: str, ckpt: Path, conf, conf_path: Path, steps: int) -> None:
+    """A taken checkpoint stands in for training ``<method>.yaml`` only if it *is* that training:
+    the same config (its name aside) and the same number of steps; otherwise the table would
+    compare recipes, not methods."""
+    from swim_vla.configuration_swim_vla import SwimVLAConfig
+
+    if not conf_path.is_file():
+        raise BenchmarkError(f"--take {key}={ckpt}: no config {conf_path} to check it against")
+    want = _flat(SwimVLAConfig.from_yaml(conf_path).to_dict())
+    have = _flat(conf.to_dict())
+    diff = sorted(k for k in set(want) | set(have) if k != "name" and want.get(k) != have.get(k))
+    if diff:
+        shown = ", ".join(f"{k}: {have.get(k)!r} (config {want.get(k)!r})" for k in diff[:3])
+        raise BenchmarkError(f"--take {key}={ckpt}: trained with another recipe than {conf_path} "
+                             f"({len(diff)} keys differ: {shown}); retrain, or pass --configs with its config")
+    done = _steps_of(ckpt)
+    if done != steps:
+        raise BenchmarkError(f"--take {key}={ckpt}: trained for {done} steps, not --steps {steps}")
 
 
 def _steps_of(ckpt: Path) -> Optional[int]:

@@ -1,6 +1,7 @@
-# swim_vla_no_vsp: the paper-table method with the shipped recipe (docs/policy.md, fourth run): mirrored demos,
-# target-grounding head (weight 0.15, training only), random shifts of +-4 px. The same levers in
-# all four configs, so the table compares what the paper compares (VSP, diffusion head).
+# swim_vla_no_vsp: the paper-table method with the shipped recipe (docs/policy.md, seventh run): mirrored
+# demos, random shifts of +-4 px, the target locator (grounding loss 0.5 on its keypoint 0) and
+# episode starts drawn 5x as often. The same levers in all four configs, so the table compares
+# what the paper compares (VSP, diffusion head).
 name: swim_vla_no_vsp
 horizon: 15
 action_dim: 2
@@ -69,7 +70,15 @@ train:
   augment:
     mirror: true
     shift_px: 4
+  start_weight: 5.0
+  start_steps: 3
 version: 1
 grounding:
-  weight: 0.15
+  weight: 0.5
   hidden_size: 512
+locator:
+  enabled: true
+  image_size: 128
+  channels: 24
+  keypoints: 4
+  fourier_bands: 8

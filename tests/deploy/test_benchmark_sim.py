@@ -72,12 +72,21 @@ def test_take_evaluates_a_given_checkpoint_and_bad_take_is_refused(setup, tmp_pa
     ckpt = setup / "out" / "openvla_oft" / "train" / "policy"
     if not ckpt.is_dir():
         pytest.skip("needs the first test's training run")
-    r = subprocess.run([sys.executable, "-m", "swim_flow.cli", "benchmark", "sim", "--out", str(tmp_path / "o"),
-                        "--method", "openvla_oft", "--take", f"openvla_oft={ckpt}", "--task", "packing",
-                        "--conditions", "1", "--phrasing", "train", "--no-progress"],
-                       capture_output=True, text=True, timeout=300)
+    def take(*extra: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "swim_flow.cli", "benchmark", "sim", "--out", str(tmp_path / "o"),
+                               "--method", "openvla_oft", "--take", f"openvla_oft={ckpt}", "--task", "packing",
+                               "--conditions", "1", "--phrasing", "train", "--no-progress", *extra],
+                              capture_output=True, text=True, timeout=300)
+
+    r = take("--configs", str(setup / "configs"), "--steps", "3")
     assert r.returncode == 0, r.stderr[-2000:]
     assert "OpenVLA-OFT (taken)" in r.stdout
+    # a checkpoint of another recipe or budget does not stand in for training the method's config
+    other_recipe = take("--steps", "3")  # configs/policy/openvla_oft.yaml is the full-size recipe
+    assert other_recipe.returncode == 2 and "trained with another recipe than configs/policy/openvla_oft.yaml" \
+        in other_recipe.stderr and "keys differ: " in other_recipe.stderr
+    other_budget = take("--configs", str(setup / "configs"))
+    assert other_budget.returncode == 2 and "trained for 3 steps, not --steps 20000" in other_budget.stderr
     bad = subprocess.run([sys.executable, "-m", "swim_flow.cli", "benchmark", "sim", "--take", "swim_vla"],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "expected METHOD=CHECKPOINT_DIR" in bad.stderr
