@@ -40,6 +40,12 @@ def steps_from_starts(starts: Any) -> np.ndarray:
     return np.arange(s[-1]) - np.repeat(s[:-1], s[1:] - s[:-1])
 
 
+def tasks_from_starts(tasks: list[str], starts: Any) -> np.ndarray:
+    """Flat sample index -> its episode's task, from the episodes' tasks and start offsets."""
+    s = np.asarray(starts)
+    return np.repeat(np.asarray(tasks, dtype=object), s[1:] - s[:-1])
+
+
 def _target_uvs(episodes: list[dict[str, Any]]) -> np.ndarray:
     """Per episode, where its named target sits in the nominal camera's image (NaN if the task names
     none, or the episode carries no scene spec)."""
@@ -119,6 +125,10 @@ class DemoDataset:
     def sample_steps(self) -> np.ndarray:
         """Per flat sample index, its step within its episode."""
         return steps_from_starts(self._starts)
+
+    def sample_tasks(self) -> np.ndarray:
+        """Per flat sample index, its episode's task."""
+        return tasks_from_starts([e["task"] for e in self.episodes], self._starts)
 
     def locate(self, index: int) -> tuple[int, int]:
         """(episode number, step) of a flat sample index."""

@@ -123,6 +123,13 @@ class MirroredDemos:
 
         return np.concatenate([self.base.sample_steps(), steps_from_starts(self._starts)])
 
+    def sample_tasks(self) -> np.ndarray:
+        """Per flat sample index (originals first, then mirrors), its episode's task."""
+        from swim_demos.dataset import tasks_from_starts
+
+        mirrored = tasks_from_starts([self.base.episodes[ep]["task"] for ep in self.kept], self._starts)
+        return np.concatenate([self.base.sample_tasks(), mirrored])
+
     def __getitem__(self, index: int) -> dict[str, Any]:
         index = int(index)
         if index < 0:

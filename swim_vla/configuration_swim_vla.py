@@ -173,6 +173,10 @@ class TrainConfig:
     # the samples; everywhere else the body's own bend already says it (docs/policy.md, seventh run).
     start_weight: float = 1.0
     start_steps: int = 3
+    # The tasks whose episode starts are weighted (others are drawn uniformly). Why: grasping's
+    # start is a wind-up whose direction the expert picks per demo, and weighting starts takes
+    # batches from its long wrap phase (docs/policy.md, the grasping regression).
+    start_tasks: tuple[str, ...] = ("packing", "reaching", "grasping")
 
 
 @dataclass
@@ -291,6 +295,12 @@ class SwimVLAConfig:
         if tr.start_weight <= 0:
             raise ConfigError(f"train.start_weight must be > 0, got {tr.start_weight}")
         pos("train.start_steps", tr.start_steps)
+        from spirob.scene import Task
+
+        known = [t.value for t in Task]
+        for i, t in enumerate(tr.start_tasks):
+            if t not in known:
+                raise ConfigError(f"train.start_tasks[{i}] must be one of {known}, got {t!r}")
         if not 0 <= tr.augment.shift_px <= 32:
             raise ConfigError(f"train.augment.shift_px must be in [0, 32], got {tr.augment.shift_px}")
         if self.version != CONFIG_VERSION:
@@ -352,6 +362,10 @@ def _check_type(key: str, tp: Any, value: Any) -> Any:
         if value not in args:
             raise ConfigError(f"{key} must be one of {list(args)}, got {value!r}")
         return value
+    if origin is tuple and len(args) == 2 and args[1] is Ellipsis:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{key} must be a list, got {value!r}")
+        return tuple(_check_type(f"{key}[{i}]", args[0], v) for i, v in enumerate(value))
     if origin is tuple:
         if not isinstance(value, (list, tuple)) or len(value) != len(args):
             raise ConfigError(f"{key} must be a list of {len(args)} values, got {value!r}")

@@ -109,12 +109,13 @@ def _batch_to(batch: dict, device: torch.device, norms, shift_px: int = 0,
 
 def start_weights(dataset: Any, cfg: SwimVLAConfig) -> torch.Tensor:
     """Sampling weight per sample: ``train.start_weight`` for the first ``train.start_steps`` steps of
-    each episode, 1 elsewhere."""
-    if not hasattr(dataset, "sample_steps"):
-        raise ConfigError(f"train.start_weight needs a dataset that knows each sample's step "
+    each episode of the ``train.start_tasks``, 1 elsewhere."""
+    if not hasattr(dataset, "sample_steps") or not hasattr(dataset, "sample_tasks"):
+        raise ConfigError(f"train.start_weight needs a dataset that knows each sample's step and task "
                           f"(swim_demos.DemoDataset), not {type(dataset).__name__}")
-    early = torch.from_numpy(np.asarray(dataset.sample_steps()) < cfg.train.start_steps)
-    return torch.where(early, cfg.train.start_weight, 1.0).double()
+    early = np.asarray(dataset.sample_steps()) < cfg.train.start_steps
+    early &= np.isin(np.asarray(dataset.sample_tasks()), list(cfg.train.start_tasks))
+    return torch.where(torch.from_numpy(early), cfg.train.start_weight, 1.0).double()
 
 
 def train(cfg: SwimVLAConfig, out_dir: str | Path, dataset: Any = None, data_dir: Optional[str | Path] = None,

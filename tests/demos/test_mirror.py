@@ -3,6 +3,9 @@ frames and swapped tendons, and no mirror may land in a test-split cell."""
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -63,7 +66,8 @@ class _Base:
     """The parts of a DemoDataset that MirroredDemos reads: episodes with specs, samples by index."""
 
     def __init__(self, specs):
-        self.episodes = [{"spec": s.to_dict(), "length": 3, "episode_id": s.condition_id} for s in specs]
+        self.episodes = [{"spec": s.to_dict(), "length": 3, "episode_id": s.condition_id, "task": s.task.value}
+                         for s in specs]
         self._starts = [3 * i for i in range(len(specs) + 1)]
         self.stats = {"commands": {"q01": [0.0, 0.01], "q99": [0.14, 0.15], "min": [0.0, 0.0], "max": [0.15, 0.15],
                                    "mean": [0.04, 0.06], "std": [0.03, 0.03]}}
@@ -102,3 +106,29 @@ def test_mirrored_samples_keep_their_step_in_the_episode():
     m = MirroredDemos(base)
     steps = m.sample_steps()
     assert len(steps) == len(m) and steps.tolist() == [0, 1, 2] * (len(specs) + len(m.kept))
+
+
+def test_start_weighting_reaches_only_the_named_tasks_originals_and_mirrors():
+    """``train.start_tasks``: a grasping start keeps weight 1 when only reaching starts are weighted,
+    in the original and the mirrored half of the dataset alike."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "policy"))
+    from policy_helpers import tiny_config
+
+    from swim_vla.train import start_weights
+
+    specs = [get_condition("reaching", "train", i) for i in range(6)] + \
+        [get_condition("grasping", "train", i) for i in range(6)]
+    base = _Base(specs)
+    base.sample_steps = lambda: np.tile(np.arange(3), len(specs))
+    base.sample_tasks = lambda: np.repeat([s.task.value for s in specs], 3)
+    m = MirroredDemos(base)
+    tasks = m.sample_tasks()
+    assert len(tasks) == len(m)
+    assert tasks[len(base):].tolist() == [specs[ep].task.value for ep in m.kept for _ in range(3)]
+    assert {"reaching", "grasping"} <= set(tasks[len(base):].tolist())  # both tasks have kept mirrors
+    w = start_weights(m, tiny_config("swim_vla", **{"train.start_weight": 5.0, "train.start_steps": 2,
+                                                    "train.start_tasks": ["reaching"]}))
+    want = [5.0 if (t == "reaching" and k < 2) else 1.0 for t, k in zip(tasks, m.sample_steps())]
+    assert w.tolist() == want and 5.0 in want
+    both = start_weights(m, tiny_config("swim_vla", **{"train.start_weight": 5.0, "train.start_steps": 2}))
+    assert both.tolist() == [5.0 if k < 2 else 1.0 for k in m.sample_steps()]  # default: every task

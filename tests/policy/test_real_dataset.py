@@ -60,6 +60,7 @@ def test_episode_starts_are_drawn_start_weight_times_as_often(packing_dataset, t
     ds = DemoDataset(packing_dataset)
     steps = ds.sample_steps()
     assert steps.tolist() == [ds.locate(i)[1] for i in range(len(ds))]  # each sample's step in its episode
+    assert ds.sample_tasks().tolist() == [ds.episodes[ds.locate(i)[0]]["task"] for i in range(len(ds))]
     cfg = tiny_config("swim_vla", **{"train.start_weight": 4.0, "train.start_steps": 2})
     w = start_weights(ds, cfg)
     assert w.tolist() == [4.0 if t < 2 else 1.0 for t in steps]
@@ -81,3 +82,8 @@ def test_start_weight_needs_per_sample_steps_and_a_positive_value():
         start_weights(SyntheticDemoDataset(4), tiny_config("swim_vla", **{"train.start_weight": 3.0}))
     with pytest.raises(ConfigError, match="train.start_weight must be > 0"):
         tiny_config("swim_vla", **{"train.start_weight": 0.0})
+    with pytest.raises(ConfigError, match=r"train.start_tasks\[1\] must be one of \['packing', 'reaching', "
+                                          r"'grasping'\], got 'grasp'"):
+        tiny_config("swim_vla", **{"train.start_tasks": ["reaching", "grasp"]})
+    with pytest.raises(ConfigError, match="train.start_tasks must be a list, got 'reaching'"):
+        tiny_config("swim_vla", **{"train.start_tasks": "reaching"})
