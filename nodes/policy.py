@@ -3,13 +3,14 @@
 Two ways to ask (both may be wired in one dataflow):
 
 * ``request`` (Record ``{"id", "image", "tendons", "instruction"?}``) -> ``reply`` (Record ``{"id",
-  "commands", "anchors", "compute_ms", "extra_ms"}``): the SWIM virtual world's queries.
+  "commands", "anchors", "target", "compute_ms", "extra_ms"}``): the SWIM virtual world's queries.
 * live: the newest ``image`` and ``tendons`` are kept; each ``trigger`` (e.g. the motor node's
   "chunk played" event) starts a query on them, and so does their first arrival when ``autostart``.
   The chunk goes out on ``chunk`` (Array (H, 2), kind ``command_chunk``; after ``max_queries`` the
   node finishes, which closes ``chunk``, so the motor node knows the last chunk has come).
 
-Every query also publishes the view it saw, its VSP anchors (diagnostics checkpoints) and
+Every query also publishes the view it saw, its VSP anchors (diagnostics checkpoints), where it
+located the named target (checkpoints with a locator) and
 ``latency`` = [compute, emulated extra, total, image age] in ms.
 """
 
@@ -48,12 +49,11 @@ SPEC = NodeSpec(
         "chunk": Port("live command chunk (H x 2, N m)", (Array,)),
         "view": Port("the frame as the policy saw it", (Image,)),
         "anchors": Port("VSP anchors over that view (pixels of the view)", (Points2D,)),
+        "target": Port("where the policy located the named target (pixels of the view)", (Points2D,)),
         "latency": Port("compute, extra, total, image age [ms]", (Array,)),
         "ready": Port("the checkpoint is loaded (planners wait for it before timing themselves)", (Text,)),
     },
 )
-
-ANCHOR_LABELS = ["1/4", "1/2", "3/4", "tip"]
 
 
 def run(node, params: Params) -> None:
@@ -61,7 +61,7 @@ def run(node, params: Params) -> None:
 
     import numpy as np
 
-    from swim_deploy.policy_server import PolicyServer
+    from swim_deploy.policy_server import PolicyServer, answer_points
 
     prepare = None
     if params.calibration:
@@ -76,9 +76,9 @@ def run(node, params: Params) -> None:
 
     def publish(ans, stamp_ns: int | None) -> None:
         node.send_output("view", Image(np.ascontiguousarray(ans.view)))
-        if ans.anchors is not None:  # in the view's pixels, so a viewer draws them over the view
-            h, w = ans.view.shape[:2]
-            node.send_output("anchors", Points2D(np.asarray(ans.anchors) * [w, h], frame="pixels", labels=ANCHOR_LABELS))
+        h, w = ans.view.shape[:2]  # in the view's pixels, so a viewer draws them over the view
+        for name, points in answer_points(ans.anchors, ans.target, w, h).items():
+            node.send_output(name, points)
         age = (time.time_ns() - stamp_ns) / 1e6 - ans.total_ms if stamp_ns else float("nan")
         node.send_output("latency", Array(np.array([ans.compute_ms, ans.extra_ms, ans.total_ms, age]),
                                           names=["compute", "extra", "total", "image_age"], units="ms"))
@@ -102,7 +102,7 @@ def run(node, params: Params) -> None:
                 node.send_output("reply", Record({"id": req.get("id"), "error": str(exc)}, schema="policy_reply"))
                 continue
             node.send_output("reply", Record({"id": req.get("id"), "commands": ans.commands, "anchors": ans.anchors,
-                                              "compute_ms": ans.compute_ms, "extra_ms": ans.extra_ms},
+                                              "target": ans.target, "compute_ms": ans.compute_ms, "extra_ms": ans.extra_ms},
                                              schema="policy_reply"))
             publish(ans, None)
             continue

@@ -38,6 +38,7 @@ SPEC = NodeSpec(
         "frame": Port("rendered virtual scene after each command", (Image,)),
         "query_frame": Port("the frame each policy query saw (the VSP anchors belong over it)", (Image,)),
         "anchors": Port("VSP anchors predicted on the queried frame (its pixels)", (Points2D,)),
+        "target": Port("where the policy located the named target on the queried frame (its pixels)", (Points2D,)),
         "executed": Port("each command executed in the virtual world", (Array,)),
         "sequence": Port("the complete command sequence U (T x 2, N m)", (Array,)),
         "plan": Port("what planning did: steps, queries, time, virtual verdict", (Record,)),
@@ -73,13 +74,14 @@ class RemotePolicy:
                 data = ev.value.data
                 if data.get("error"):
                     raise RuntimeError(f"the policy refused query {self.n}: {data['error']}")
-                return _Answer(data["commands"], data.get("anchors"))
+                return _Answer(data["commands"], data.get("anchors"), data.get("target"))
 
 
 @dataclass
 class _Answer:
     commands: object
     anchors: object
+    target: object = None
 
 
 def run(node, params: Params) -> None:
@@ -89,6 +91,7 @@ def run(node, params: Params) -> None:
 
     from spirob.env import SpiRobEnv
     from spirob.scene import SceneSpec
+    from swim_deploy.policy_server import answer_points
     from swim_deploy.virtual_rollout import virtual_rollout
 
     spec = None
@@ -109,10 +112,9 @@ def run(node, params: Params) -> None:
 
     def on_query(obs, ans) -> None:
         node.send_output("query_frame", Image(obs.image), sim_time=obs.time)
-        if ans.anchors is not None:  # in pixels of the frame the policy saw, to draw them over it
-            h, w = obs.image.shape[:2]
-            node.send_output("anchors", Points2D(np.asarray(ans.anchors) * [w, h], frame="pixels",
-                                                 labels=["1/4", "1/2", "3/4", "tip"]), sim_time=obs.time)
+        h, w = obs.image.shape[:2]  # in pixels of the frame the policy saw, to draw them over it
+        for name, points in answer_points(ans.anchors, ans.target, w, h).items():
+            node.send_output(name, points, sim_time=obs.time)
 
     states = []  # the virtual scene's frames are rendered after U is sent: planning renders only what the policy reads
 

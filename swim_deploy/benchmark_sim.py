@@ -222,7 +222,7 @@ def _cell(k: int, n: int) -> str:
 def table_markdown(results: list[MethodResult], cfg: BenchmarkConfig, fingerprint: str = "") -> str:
     head = ["method"] + [f"{t} ({ph})" for ph in cfg.phrasings for t in cfg.tasks] + \
            ["paper % (" + " / ".join(cfg.tasks) + ")", "steps", "train min", "samples/s", "query p50 ms"]
-    lines = [f"# Simulation benchmark: held-out test conditions, SWIM virtual rollout (K = 8 of H = 15)", "",
+    lines = ["# Simulation benchmark: held-out test conditions, SWIM virtual rollout (K = 8 of H = 15)", "",
              f"Same data{f' (fingerprint `{fingerprint}`)' if fingerprint else ''}, {cfg.steps} steps and seed "
              f"{cfg.seed} for every trained method; brackets: Wilson 95 % interval.", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]

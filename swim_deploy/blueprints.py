@@ -37,8 +37,9 @@ def swim_views(rrb, prefix: str = "") -> list[Any]:
             rrb.Spatial2DView(origin=f"{p}/segmenter", name="first frame: segmentation",
                               contents=[f"{p}/segmenter/mask", f"{p}/segmenter/centroids"]),
             rrb.Tabs(  # anchors over the very frame they were predicted from; the rollout step by step
-                rrb.Spatial2DView(origin=f"{p}/virtual_world", name="policy queries (virtual) + VSP anchors",
-                                  contents=[f"{p}/virtual_world/query_frame", f"{p}/virtual_world/anchors"]),
+                rrb.Spatial2DView(origin=f"{p}/virtual_world", name="policy queries (virtual) + VSP anchors + target",
+                                  contents=[f"{p}/virtual_world/query_frame", f"{p}/virtual_world/anchors",
+                                            f"{p}/virtual_world/target"]),
                 rrb.Spatial2DView(origin=f"{p}/virtual_world/frame", name="virtual world, every step"),
             ),
         ),
@@ -61,8 +62,8 @@ def direct_views(rrb, prefix: str = "") -> list[Any]:
     return [
         rrb.Vertical(
             rrb.Spatial2DView(origin=f"{p}/camera/frame", name="camera"),
-            rrb.Spatial2DView(origin=f"{p}/policy", name="policy view + VSP anchors",
-                              contents=[f"{p}/policy/view", f"{p}/policy/anchors"]),
+            rrb.Spatial2DView(origin=f"{p}/policy", name="policy view + VSP anchors + target",
+                              contents=[f"{p}/policy/view", f"{p}/policy/anchors", f"{p}/policy/target"]),
         ),
         rrb.Vertical(
             _referee_view(rrb, p),

@@ -11,20 +11,41 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
 
+#: labels of the points a query publishes: the VSP anchors (arc-length fractions), the target estimate
+ANCHOR_LABELS = ["1/4", "1/2", "3/4", "tip"]
+TARGET_LABEL = "target?"  # the policy's own estimate, not the truth
+
+
+def answer_points(anchors: Any, target: Any, width: int, height: int) -> dict[str, Any]:
+    """The anchors and target estimate of one answer as ``Points2D`` in the pixels of the view it saw
+    (``{"anchors": ..., "target": ...}``, each only where the checkpoint predicts it)."""
+    from swim_flow.messages import Points2D
+
+    out = {}
+    if anchors is not None:
+        out["anchors"] = Points2D(np.asarray(anchors) * [width, height], frame="pixels", labels=ANCHOR_LABELS)
+    if target is not None:
+        out["target"] = Points2D(np.asarray(target).reshape(1, 2) * [width, height], frame="pixels",
+                                 labels=[TARGET_LABEL])
+    return out
+
+
 @dataclass
 class Answer:
-    """A command chunk, its VSP anchors (diagnostics checkpoints only) and how long it took."""
+    """A command chunk, its VSP anchors (diagnostics checkpoints only), where it located the target
+    (checkpoints with a locator) and how long it took."""
 
     commands: np.ndarray  # (H, 2) N m
     anchors: np.ndarray | None  # (4, 2) normalised coordinates of the view the policy saw
     view: np.ndarray  # (256, 256, 3) the frame as the policy saw it
     compute_ms: float
     extra_ms: float
+    target: np.ndarray | None = None  # (2,) normalised (u, v) in the view the policy saw
 
     @property
     def total_ms(self) -> float:
@@ -66,4 +87,4 @@ class PolicyServer:
             time.sleep(self.extra_latency_ms / 1000)
         extra = (time.perf_counter() - t1) * 1000
         return Answer(np.asarray(out.commands, np.float32), None if out.anchors is None else np.asarray(out.anchors),
-                      view, compute, extra)
+                      view, compute, extra, None if out.target is None else np.asarray(out.target))

@@ -321,9 +321,10 @@ class SwimVLAModel(nn.Module):
     @torch.no_grad()
     def predict_normalized(self, images: torch.Tensor, instructions: Sequence[str], tendons: torch.Tensor,
                            generator: Optional[torch.Generator] = None, with_anchors: bool = False
-                           ) -> tuple[torch.Tensor, Optional[torch.Tensor]]:
-        """Normalised command chunk (B, H, A) in [-1, 1] (and anchors); h_t computed once."""
-        h, h_act, _ = self.encode_all(images, instructions, tendons)
+                           ) -> tuple[torch.Tensor, Optional[torch.Tensor], Optional[torch.Tensor]]:
+        """Normalised command chunk (B, H, A) in [-1, 1], and with ``with_anchors`` the VSP anchors
+        (B, 4, 2) and the located target (B, 2) where the model has them; h_t computed once."""
+        h, h_act, kp = self.encode_all(images, instructions, tendons)
         if self.cfg.head.kind == "diffusion":
             cond = self.head.condition(h_act)
             w = self.cfg.diffusion.guidance_scale
@@ -341,7 +342,11 @@ class SwimVLAModel(nn.Module):
             a = self.head(h_act).float()
         a = a.float().clamp(-1.0, 1.0)
         anchors = self.vsp(h).float() if (with_anchors and self.vsp is not None) else None
-        return a, anchors
+        target = None
+        if with_anchors:  # the locator's keypoint 0 (on the action path), else a diagnostics grounding head
+            target = kp[:, 0].float() if kp is not None else (
+                self.grounding(h).float() if self.grounding is not None else None)
+        return a, anchors, target
 
     def param_counts(self) -> dict[str, int]:
         groups = {"vision": self.vision, "trunk": self.trunk, "head": self.head}

@@ -7,7 +7,6 @@ dataset's ``.stats`` and are stored in the checkpoint, never hard-coded.
 
 from __future__ import annotations
 
-import math
 from typing import Any, Mapping
 
 import numpy as np

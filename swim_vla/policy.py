@@ -25,6 +25,7 @@ class PolicyInputError(ValueError):
 class PolicyOutput:
     commands: np.ndarray  # (H, 2) or (B, H, 2) float32, physical units
     anchors: Optional[np.ndarray] = None  # (4, 2) or (B, 4, 2) normalised image coords; None without VSP head
+    target: Optional[np.ndarray] = None  # (2,) or (B, 2) where the policy locates the named target (u, v normalised)
 
 
 class Policy:
@@ -108,20 +109,23 @@ class Policy:
     @torch.no_grad()
     def predict(self, image: Any, instruction: str | Sequence[str], tendon_lengths: Any, seed: Optional[int] = None,
                 return_anchors: bool = True) -> PolicyOutput:
-        """Predict an H-step command chunk. ``seed=None`` uses the policy's default seed, so a
+        """Predict an H-step command chunk (with ``return_anchors``, also the VSP anchors and the
+        located target where the checkpoint has them). ``seed=None`` uses the policy's default seed, so a
         query is reproducible; pass different seeds to draw different diffusion samples."""
         image, instr, ten, batched = self._check(image, instruction, tendon_lengths)
         g = torch.Generator().manual_seed(self.default_seed if seed is None else int(seed))
         img_t, ten_n = self._tensors(image, ten)
-        a_n, anchors = self.model.predict_normalized(img_t, instr, ten_n, g, with_anchors=return_anchors)
+        a_n, anchors, target = self.model.predict_normalized(img_t, instr, ten_n, g, with_anchors=return_anchors)
         cmds = self.normalizers["commands"].unnormalize(a_n.cpu()).numpy().astype(np.float32)
         if not np.isfinite(cmds).all():
             raise FloatingPointError("policy produced non-finite commands; the checkpoint weights are corrupt")
         anc = anchors.cpu().numpy().astype(np.float32) if anchors is not None else None
+        tgt = target.cpu().numpy().astype(np.float32) if target is not None else None
         if not batched:
             cmds = cmds[0]
             anc = anc[0] if anc is not None else None
-        return PolicyOutput(commands=cmds, anchors=anc)
+            tgt = tgt[0] if tgt is not None else None
+        return PolicyOutput(commands=cmds, anchors=anc, target=tgt)
 
     @torch.no_grad()
     def locate(self, image: Any, instruction: str, tendon_lengths: Any) -> Optional[np.ndarray]:

@@ -45,7 +45,8 @@ def checkpoint(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("deploy")
     generate(GenerateConfig(out=str(root / "demos"), tasks=("packing",), conditions=1, workers=1,
                             n_per_condition=2, progress=False))
-    res = train(tiny_config("swim_vla", **{"train.batch_size": 4}), root / "run", data_dir=root / "demos",
+    locator = {"locator.enabled": True, "locator.image_size": 32, "locator.channels": 8}  # as shipped: with a locator
+    res = train(tiny_config("swim_vla", **{"train.batch_size": 4}, **locator), root / "run", data_dir=root / "demos",
                 steps=3, progress=False)
     return Path(res["policy"]).with_name("policy_diagnostics")
 
@@ -121,7 +122,8 @@ def test_swim_plans_virtually_then_plays_the_whole_sequence_open_loop(rig, check
     anchor_t = [t for t, _ in rows(run.rrd, "virtual_world/anchors", "Points2D:positions", timeline="sim_time")]
     query_t = [t for t, _ in rows(run.rrd, "virtual_world/query_frame", "EncodedImage:media_type",
                                       timeline="sim_time")]
-    assert anchor_t == query_t == [0, 800_000_000]
+    target_t = [t for t, _ in rows(run.rrd, "virtual_world/target", "Points2D:positions", timeline="sim_time")]
+    assert anchor_t == query_t == target_t == [0, 800_000_000]  # and where each query located the target
     assert counts["virtual_world/frame"] == 16 + 1
     plan = json.loads(rows(run.rrd, "virtual_world/plan", "TextDocument:text")[0][1][0])
     assert plan["steps"] == 16 and plan["planning_s"] > 0
@@ -138,8 +140,9 @@ def test_direct_plays_8_of_each_15_and_requeries_on_the_newest_frame(rig, checkp
     assert counts["policy/chunk"] == 3 and counts["motors/played"] == 3
     lat = [v for _, v in rows(run.rrd, "policy/latency", "Scalars:scalars")]
     assert len(lat) == 3 and all(v[0] > 0 and v[3] >= 0 for v in lat)  # compute ms, image age ms
-    view = counts["policy/view"]
-    assert view == 3
+    assert counts["policy/view"] == counts["policy/anchors"] == counts["policy/target"] == 3
+    for _, xy in rows(run.rrd, "policy/target", "Points2D:positions"):  # over the 256x256 view it saw
+        assert np.all((np.asarray(xy) >= 0) & (np.asarray(xy) <= 256))
     assert _idle(rig)
 
 

@@ -102,12 +102,12 @@ def test_classifier_free_guidance_trains_a_null_condition_and_steers_samples():
     with torch.no_grad():
         model.head.null_cond.normal_()
     g = lambda: torch.Generator().manual_seed(1)  # noqa: E731
-    plain, _ = model.eval().predict_normalized(b["images"], b["instructions"], b["tendons"], g())
+    plain, _, _ = model.eval().predict_normalized(b["images"], b["instructions"], b["tendons"], g())
     model.cfg.diffusion.guidance_scale = 1.0
-    again, _ = model.predict_normalized(b["images"], b["instructions"], b["tendons"], g())
+    again, _, _ = model.predict_normalized(b["images"], b["instructions"], b["tendons"], g())
     torch.testing.assert_close(plain, again)
     model.cfg.diffusion.guidance_scale = 3.0
-    guided, _ = model.predict_normalized(b["images"], b["instructions"], b["tendons"], g())
+    guided, _, _ = model.predict_normalized(b["images"], b["instructions"], b["tendons"], g())
     assert not torch.allclose(plain, guided) and torch.isfinite(guided).all()
     # the checkpoint format carries the null condition; configs refuse guidance without it
     with pytest.raises(ConfigError, match="needs diffusion.cond_dropout > 0"):

@@ -102,10 +102,14 @@ def test_locator_is_supervised_by_the_grounding_loss_and_ships_with_the_policy(t
     assert any(k.startswith("locator.") for k in dep.meta["shapes"])  # on the action path: deployed
     it = ds[0]
     with torch.no_grad():
-        want, _ = model.predict_normalized(b["images"][:1], b["instructions"][:1], b["tendons"][:1],
-                                           torch.Generator().manual_seed(0))
-    got = dep.predict(it["image"], it["instruction"], it["tendons"], seed=0).commands
-    np.testing.assert_allclose(got, dep.normalizers["commands"].unnormalize(want).numpy()[0], atol=1e-5)
+        want, _, _ = model.predict_normalized(b["images"][:1], b["instructions"][:1], b["tendons"][:1],
+                                              torch.Generator().manual_seed(0))
+    out = dep.predict(it["image"], it["instruction"], it["tendons"], seed=0)
+    np.testing.assert_allclose(out.commands, dep.normalizers["commands"].unnormalize(want).numpy()[0], atol=1e-5)
+    # every query also says where it located the target: the same estimate as Policy.locate
+    assert out.target.shape == (2,)
+    np.testing.assert_allclose(out.target, dep.locate(it["image"], it["instruction"], it["tendons"]), atol=1e-6)
+    assert dep.predict(it["image"], it["instruction"], it["tendons"], return_anchors=False).target is None
 
 
 def test_locator_keys_are_validated():

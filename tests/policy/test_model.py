@@ -38,7 +38,7 @@ def _fit(cfg, ds, steps, lr=2e-3):
 
 def _chunk_errors(model, b, seed=0):
     """Masked mean |error| (normalised units) of the predicted chunks, and of the batch-mean chunk."""
-    a, _ = model.predict_normalized(b["images"], b["instructions"], b["tendons"], torch.Generator().manual_seed(seed))
+    a, _, _ = model.predict_normalized(b["images"], b["instructions"], b["tendons"], torch.Generator().manual_seed(seed))
     m = b["action_mask"][..., None].float()
     err = float(((a - b["actions"]).abs() * m).sum() / (m.sum() * 2))
     mean = (b["actions"] * m).sum(0) / m.sum(0).clamp(min=1)
@@ -91,7 +91,7 @@ def test_uniform_eps_loss_single_draw_collapses_conditioning():
     err, base = _chunk_errors(model, b)
     # every item starts from the same seeded noise, so a model that ignores its condition returns
     # (nearly) the same chunk for all four items: their spread is far below the targets' spread
-    a, _ = model.predict_normalized(b["images"], b["instructions"], b["tendons"], torch.Generator().manual_seed(0))
+    a, _, _ = model.predict_normalized(b["images"], b["instructions"], b["tendons"], torch.Generator().manual_seed(0))
     spread = float((a - a.mean(0, keepdim=True)).abs().mean())
     assert err > 0.1 and spread < 0.5 * base, (err, base, spread)
 
@@ -244,7 +244,7 @@ def test_shipped_configs_are_the_four_methods():
 def test_other_vision_towers_build_and_run(kind):
     cfg = tiny_config("swim_vla", **{"vision.kind": kind})
     m = SwimVLAModel(cfg).eval()
-    a, anc = m.predict_normalized(torch.zeros(2, 256, 256, 3, dtype=torch.uint8), ["reach the red block"] * 2,
+    a, anc, _ = m.predict_normalized(torch.zeros(2, 256, 256, 3, dtype=torch.uint8), ["reach the red block"] * 2,
                                   torch.zeros(2, 2), torch.Generator().manual_seed(0), with_anchors=True)
     assert a.shape == (2, 15, 2) and anc.shape == (2, 4, 2) and torch.isfinite(a).all()
 
