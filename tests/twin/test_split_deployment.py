@@ -87,6 +87,7 @@ def test_a_killed_host_leaves_the_robot_at_zero_torque_and_idle(rig, tmp_path, v
             inputs: {{tick: timer/millis/800}}
           - id: motors
             node: can_motor
+            nice: -5              # as in the deployment dataflows: the control loop keeps its ticks under load
             params: {{endpoint: "{rig.endpoint}", play: 8, can_log: ""}}
             inputs: {{tick: timer/hz/10, commands: planner/commands}}
         """))
