@@ -342,11 +342,15 @@ class SwimVLAModel(nn.Module):
             a = self.head(h_act).float()
         a = a.float().clamp(-1.0, 1.0)
         anchors = self.vsp(h).float() if (with_anchors and self.vsp is not None) else None
-        target = None
-        if with_anchors:  # the locator's keypoint 0 (on the action path), else a diagnostics grounding head
-            target = kp[:, 0].float() if kp is not None else (
-                self.grounding(h).float() if self.grounding is not None else None)
+        target = self.located_target(h, kp) if with_anchors else None
         return a, anchors, target
+
+    def located_target(self, h: torch.Tensor, kp: Optional[torch.Tensor]) -> Optional[torch.Tensor]:
+        """Where the model puts the named target, (B, 2) normalised: the locator's keypoint 0 (on the
+        action path), else a diagnostics grounding head's estimate; None with neither."""
+        if kp is not None:
+            return kp[:, 0].float()
+        return self.grounding(h)[:, 0].float() if self.grounding is not None else None
 
     def param_counts(self) -> dict[str, int]:
         groups = {"vision": self.vision, "trunk": self.trunk, "head": self.head}

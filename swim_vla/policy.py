@@ -138,5 +138,4 @@ class Policy:
             raise PolicyInputError("locate takes one observation, not a batch")
         img_t, ten_n = self._tensors(image, ten)
         h, _, kp = self.model.encode_all(img_t, instr, ten_n)
-        where = kp if kp is not None else self.model.grounding(h)
-        return where[0, 0].float().cpu().numpy()
+        return self.model.located_target(h, kp)[0].cpu().numpy()

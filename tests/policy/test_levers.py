@@ -48,6 +48,10 @@ def test_grounding_head_is_dropped_from_deployable_and_kept_in_diagnostics(tmp_p
     it = ds[0]
     np.testing.assert_array_equal(dep.predict(it["image"], it["instruction"], it["tendons"]).commands,
                                   diag.predict(it["image"], it["instruction"], it["tendons"]).commands)
+    # the diagnostics grounding head's estimate is a (u, v) like the locator's, the same as locate's
+    out = diag.predict(it["image"], it["instruction"], it["tendons"])
+    assert out.target.shape == (2,) and dep.predict(it["image"], it["instruction"], it["tendons"]).target is None
+    np.testing.assert_allclose(out.target, diag.locate(it["image"], it["instruction"], it["tendons"]), atol=1e-6)
 
 
 def test_old_configs_and_checkpoints_without_the_new_keys_still_load(tmp_path):
