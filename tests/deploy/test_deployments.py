@@ -1,9 +1,10 @@
 """The two deployments end to end, as a user runs them: real dataflow runs against the twin.
 
 A tiny, briefly trained checkpoint stands in for the shipped one (what is tested is the
-deployment, not the policy's skill). The twin runs in this process, as the trials harness runs
-it, so the test can watch its motor controllers the way a person watches the robot; the
-dataflows are the shipped ones, configured for the trial by ``swim_deploy.trials.trial_flow``.
+deployment, not the policy's skill). The twin runs in a process of its own at raised priority
+(as the dataflows run the twin node, so the 0.5 s heartbeat limit does not hang on this process's
+GIL), and the test watches its motor controllers through it the way a person watches the robot;
+the dataflows are the shipped ones, configured for the trial by ``swim_twin.trials.trial_flow``.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from swim_hardware.odrive.protocol import AxisState
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "policy"))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "twin"))
 from policy_helpers import tiny_config  # noqa: E402
-from twin_helpers import node_pid, running_rig, wait_until  # noqa: E402
+from twin_helpers import node_pid, rig_process, wait_until  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 SWIM_FLOW = Path(sys.executable).with_name("swim-flow")
@@ -53,7 +54,7 @@ def checkpoint(tmp_path_factory) -> Path:
 
 @pytest.fixture
 def rig():
-    with running_rig("grasping", CONDITION, fps=15, placement_seed=CONDITION) as r:
+    with rig_process("grasping", CONDITION, fps=15, placement_seed=CONDITION) as r:
         yield r
 
 

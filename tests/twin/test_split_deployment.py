@@ -21,7 +21,7 @@ import pytest
 
 from swim_flow.transport import free_port
 from swim_hardware.odrive.protocol import AxisState
-from twin_helpers import running_rig, wait_until
+from twin_helpers import rig_process, wait_until
 
 pytestmark = pytest.mark.timeout(120)
 ROOT = Path(__file__).resolve().parents[2]
@@ -44,7 +44,7 @@ def run(node, params):
 
 @pytest.fixture
 def rig():
-    with running_rig("reaching", 2, fps=10) as r:
+    with rig_process("reaching", 2, fps=10) as r:
         yield r
 
 
