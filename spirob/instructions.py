@@ -113,6 +113,20 @@ def make_instruction(
     return options[template].format(object=target.name)
 
 
+def template_of(text: str, task: Task | str) -> tuple[Phrasing, int, str] | None:
+    """Which of ``task``'s templates (either phrasing set) worded ``text``: (phrasing, index,
+    template), or None for free text. Lets an evaluation break success down per wording."""
+    task = Task(task)
+    obj = "(?:{}) (?:{})".format("|".join(c.value for c in Colour), "|".join(map(re.escape, SHAPE_NAMES.values())))
+    direction = "(?:{})".format("|".join(d.value for d in Direction))
+    for phrasing in Phrasing:
+        for i, t in enumerate(templates(task, phrasing)):
+            pattern = re.escape(t).replace(re.escape("{direction}"), direction).replace(re.escape("{object}"), obj)
+            if re.fullmatch(pattern, text.strip()):
+                return phrasing, i, t
+    return None
+
+
 # ----- parsing ------------------------------------------------------------------------------
 
 @dataclass(frozen=True)

@@ -97,7 +97,8 @@ def evaluate_policy(
             scores[task] = TaskScore(task, ok, len(task_specs))
     bar.close()
     env.close()
-    (out / "summary.md").write_text(summary_table(scores, policy_dir, f"{split} ({phrasing} phrasings)"))
+    (out / "summary.md").write_text(summary_table(scores, policy_dir, f"{split} ({phrasing} phrasings)")
+                                    + "\n" + template_table(rows))
     plot_outcomes(rows, out / "outcomes.png")
     return scores
 
@@ -115,6 +116,25 @@ def summary_table(scores: dict[str, TaskScore], policy_dir: str | Path, split: s
              "| task | successes | trials | success rate |", "|---|---|---|---|"]
     for s in scores.values():
         lines.append(f"| {s.task} | {s.successes} | {s.trials} | {100 * s.rate:.0f}% |")
+    return "\n".join(lines) + "\n"
+
+
+def template_table(rows: list[dict]) -> str:
+    """Success per instruction template: a wording the policy misreads shows up as one bad row."""
+    from spirob.instructions import template_of
+
+    counts: dict[tuple[str, str], list[int]] = {}
+    for r in rows:
+        found = template_of(r["instruction"], r["task"])
+        key = (r["task"], f"{found[0].value} {found[1]}: `{found[2]}`" if found else "free text")
+        c = counts.setdefault(key, [0, 0])
+        c[0] += bool(r["success"])
+        c[1] += 1
+    order = [t.value for t in Task]
+    lines = ["## Per instruction template", "", "| task | template | successes | trials | success rate |",
+             "|---|---|---|---|---|"]
+    for (task, label), (ok, n) in sorted(counts.items(), key=lambda kv: (order.index(kv[0][0]), kv[0][1])):
+        lines.append(f"| {task} | {label} | {ok} | {n} | {100 * ok / n:.0f}% |")
     return "\n".join(lines) + "\n"
 
 

@@ -14,6 +14,9 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "policy"))
 from policy_helpers import tiny_config  # noqa: E402
 
+from spirob.instructions import HELDOUT_TEMPLATES  # noqa: E402
+from spirob.scene import Task  # noqa: E402
+
 
 @pytest.fixture(scope="module")
 def tiny_policy(tmp_path_factory, packing_demos):
@@ -42,7 +45,17 @@ def test_eval_cli_writes_results_that_replay(tiny_policy, tmp_path):
     assert all(0 < row["steps"] <= 16 and row["queries"] == -(-row["steps"] // 8) for row in rows)
     n_ok = sum(row["success"] for row in rows)
     assert f"packing     {n_ok}/2" in r.stdout
-    assert f"| packing | {n_ok} | 2 |" in (out / "summary.md").read_text()
+    summary = (out / "summary.md").read_text()
+    assert f"| packing | {n_ok} | 2 |" in summary
+    per_template = {}  # the held-out wordings the two conditions drew, each with its own row
+    for spec, row in zip(specs, rows):
+        i = HELDOUT_TEMPLATES[Task.PACKING].index(next(t for t in HELDOUT_TEMPLATES[Task.PACKING]
+                                                       if t.format(direction=spec.direction.value) == spec.instruction))
+        c = per_template.setdefault(i, [0, 0])
+        c[0] += row["success"]
+        c[1] += 1
+    for i, (ok, n) in per_template.items():
+        assert f"| packing | heldout {i}: `{HELDOUT_TEMPLATES[Task.PACKING][i]}` | {ok} | {n} |" in summary, summary
     assert (out / "outcomes.png").stat().st_size > 1000
     # each row's U, replayed open-loop on a fresh plant, gets the verdict the row reports
     env = SpiRobEnv(render=False)

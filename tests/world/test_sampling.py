@@ -8,7 +8,8 @@ import re
 import numpy as np
 import pytest
 
-from spirob.instructions import HELDOUT_TEMPLATES, TRAIN_TEMPLATES, make_instruction, parse_instruction, templates
+from spirob.instructions import (HELDOUT_TEMPLATES, TRAIN_TEMPLATES, Phrasing, make_instruction, parse_instruction,
+                                 template_of, templates)
 from spirob.sampling import (
     DEFAULT_COUNTS,
     DISTRACTOR_COUNT,
@@ -154,6 +155,19 @@ def test_every_template_parses_back():
                     assert (p.colour, p.shape) == (Colour.GREEN, Shape.HEXAGONAL_PRISM)
     assert make_instruction("grasping", target=obj) == "grasp the green hexagonal prism"
     assert make_instruction("packing", direction="left") == "curl to the left"
+
+
+def test_template_of_finds_the_wording_of_every_template():
+    """Per-template evaluation tables rely on it: each filled template maps back to itself only."""
+    obj = ObjectSpec(Shape.RECTANGULAR_PRISM, Colour.RED, 0.2, 0.1, role=Role.TARGET)
+    for task in TASKS:
+        for phrasing in Phrasing:
+            for i, t in enumerate(templates(task, phrasing)):
+                for direction in ("left", "right"):
+                    text = make_instruction(task, direction=direction, target=obj, template=i, phrasing=phrasing)
+                    assert template_of(text, task) == (phrasing, i, t), text
+    assert template_of("grasp the red box please", "grasping") is None  # free text
+    assert template_of("curl to the left", "grasping") is None  # another task's wording
 
 
 def test_bad_arguments_name_the_problem():
