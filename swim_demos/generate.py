@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from swim_demos import format as fmt
+from swim_demos.provenance import differences, software_versions
 from swim_demos.writer import (
     ConditionWriter, completed_conditions, create_manifest, rebuild_index, remove_partial,
 )
@@ -283,6 +284,11 @@ def _open_manifest(cfg: GenerateConfig) -> dict[str, Any]:
         if old != cfg.identity():
             raise fmt.DatasetFormatError(path, f"was generated with {old}, this run asks for "
                                          f"{cfg.identity()}; use a new --out or the same settings")
+        earlier = [r["software"] for r in manifest.get("runs", []) if "software" in r]
+        changed = differences(earlier[-1], software_versions()) if earlier else []
+        if changed:
+            print(f"warning: {path}: resuming a dataset generated with other software ({', '.join(changed)}); "
+                  "its new frames may not match the earlier ones byte for byte", file=sys.stderr)
         return manifest
     return create_manifest(root, cfg.identity())
 
@@ -372,6 +378,7 @@ def finalize(root: Path, jobs: list[Job], manifest: dict[str, Any],
     if entries:
         write_stats(root, stats_from_disk(root))
     run = summarize(done, summaries, wall)
+    run["software"] = software_versions()
     runs = manifest.get("runs", []) + [run]
     index_bytes = (root / fmt.EPISODES).read_bytes()
     manifest.update({

@@ -155,6 +155,30 @@ def test_resume_with_other_settings_is_refused(packing_ds: Path) -> None:
         generate(GenerateConfig(out=str(packing_ds), tasks=("packing",), conditions=3, seed=99, progress=False))
 
 
+def test_runs_record_their_software_and_a_resume_on_other_software_warns(packing_ds: Path, tmp_path: Path,
+                                                                          capsys: pytest.CaptureFixture) -> None:
+    import shutil
+
+    import mujoco
+
+    from swim_demos.provenance import software_versions
+
+    manifest = json.loads((packing_ds / fmt.MANIFEST).read_text())
+    assert manifest["runs"][0]["software"] == software_versions()
+    assert manifest["runs"][0]["software"]["mujoco"] == mujoco.__version__
+    copy = tmp_path / "copy"
+    shutil.copytree(packing_ds, copy)
+    manifest["runs"][0]["software"]["mujoco"] = "3.3.7"  # as if generated on another machine
+    (copy / fmt.MANIFEST).write_text(json.dumps(manifest))
+    capsys.readouterr()
+    generate(GenerateConfig(out=str(copy), tasks=("packing",), conditions=3, workers=2, seed=7, progress=False))
+    err = capsys.readouterr().err
+    assert f"other software (mujoco 3.3.7 -> {mujoco.__version__})" in err, err
+    again = json.loads((copy / fmt.MANIFEST).read_text())
+    assert [r["software"]["mujoco"] for r in again["runs"]] == ["3.3.7", mujoco.__version__]
+    assert again["fingerprint"] == json.loads((packing_ds / fmt.MANIFEST).read_text())["fingerprint"]
+
+
 def test_cli_stats_and_report(packing_ds: Path, tmp_path: Path) -> None:
     from swim_demos.cli import main
 
