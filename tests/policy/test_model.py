@@ -240,6 +240,17 @@ def test_shipped_configs_are_the_four_methods():
                    "swim_vla_no_diffusion": "SWIM-VLA w/o diffusion", "openvla_oft": "OpenVLA-OFT"}
 
 
+def test_every_lever_config_loads_and_names_itself():
+    """The lever configs are what docs/policy.md's runs were trained with: each must still load."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2] / "configs" / "policy" / "levers"
+    paths = sorted(root.glob("*.yaml"))
+    assert len(paths) >= 5
+    for p in paths:
+        assert SwimVLAConfig.from_yaml(p).name == p.stem, p
+
+
 @pytest.mark.parametrize("kind", ["siglip", "dinov2"])
 def test_other_vision_towers_build_and_run(kind):
     cfg = tiny_config("swim_vla", **{"vision.kind": kind})

@@ -1,6 +1,6 @@
 # SWIM-VLA with the task-success levers together (docs/policy.md, fourth run): mirrored demos,
 # target grounding head (weight 0.15, like VSP), random shifts of +-4 px. Everything else as swim_vla.yaml.
-name: swim_vla_levers
+name: swim_vla_mirror_ground_shift
 horizon: 15
 action_dim: 2
 proprio_dim: 2

@@ -1,6 +1,6 @@
 # The levers of swim_vla_mirror_ground_shift.yaml plus classifier-free guidance: the condition is
 # dropped for 10 % of the items in training, and sampling uses guidance scale 3 (docs/policy.md).
-name: swim_vla_levers_cfg
+name: swim_vla_mirror_ground_shift_cfg
 horizon: 15
 action_dim: 2
 proprio_dim: 2
