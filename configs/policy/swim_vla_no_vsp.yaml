@@ -1,7 +1,7 @@
-# swim_vla_no_vsp: the paper-table method with the shipped recipe (docs/policy.md, seventh run): mirrored
+# swim_vla_no_vsp: the paper-table method with the shipped recipe (docs/policy.md, eighth run): mirrored
 # demos, random shifts of +-4 px, the target locator (grounding loss 0.5 on its keypoint 0) and
-# episode starts drawn 5x as often. The same levers in all four configs, so the table compares
-# what the paper compares (VSP, diffusion head).
+# the episode starts of packing and reaching drawn 5x as often. The same levers in all four
+# configs, so the table compares what the paper compares (VSP, diffusion head).
 name: swim_vla_no_vsp
 horizon: 15
 action_dim: 2
@@ -72,6 +72,9 @@ train:
     shift_px: 4
   start_weight: 5.0
   start_steps: 3
+  start_tasks:
+  - packing
+  - reaching
 version: 1
 grounding:
   weight: 0.5

@@ -19,7 +19,7 @@ def test_the_shipped_checkpoint_is_a_diagnostics_swim_vla_in_fp16():
     policy = Policy.load(SHIPPED)
     meta = policy.meta
     assert meta["method"] == "SWIM-VLA" and meta["kind"] == "diagnostics" and policy.has_anchors
-    assert meta["dataset_fingerprint"].startswith("276fd74465bbe5ac")  # the 792-trajectory default dataset
+    assert meta["dataset_fingerprint"] == "a68f9cbd00e68601+mirror"  # the 792-trajectory default dataset, mirrored
     assert meta["extra"]["export"]["storage_dtype"] == "float16"
     assert (SHIPPED / "model.safetensors").stat().st_size < 15 * 2**20
     out = policy.predict(np.full((256, 256, 3), 140, np.uint8), "grasp the green cylinder", [0.4025, 0.4025])
@@ -30,7 +30,7 @@ def test_the_shipped_checkpoint_is_a_diagnostics_swim_vla_in_fp16():
 
 
 def test_the_shipped_checkpoint_grasps_held_out_objects(tmp_path):
-    """A short held-out check: the first 6 grasping test conditions (2 of them, 3 and 4, succeed
+    """A short held-out check: the first 6 grasping test conditions (2 of them, 0 and 4, succeed
     in the full evaluation; a broken checkpoint grasps none). One success is required, not a rate."""
     out = tmp_path / "eval"
     r = subprocess.run([sys.executable, "-m", "swim_flow.cli", "eval", "--policy", str(SHIPPED), "--out", str(out),
