@@ -26,10 +26,10 @@ def embed(text_side, text: str) -> torch.Tensor:
     return v / v.norm()
 
 
-def nearest_by_task(text_side, text: str, train: list[tuple[str, str, torch.Tensor]]) -> dict[str, float]:
+def nearest_by_task(text_side, text: str, train: list[tuple[str, torch.Tensor]]) -> dict[str, float]:
     e = embed(text_side, text)
     best: dict[str, float] = {}
-    for task, _, v in train:
+    for task, v in train:
         best[task] = max(best.get(task, -1.0), float(e @ v))
     return best
 
@@ -49,7 +49,7 @@ def main() -> None:
     rows = []
     for obj in (args.object, "object"):
         fill = lambda t: t.format(direction=args.direction, object=obj)  # noqa: E731
-        train = [(task.value, fill(t), embed(side, fill(t))) for task, ts in TRAIN_TEMPLATES.items() for t in ts]
+        train = [(task.value, embed(side, fill(t))) for task, ts in TRAIN_TEMPLATES.items() for t in ts]
         for task, ts in HELDOUT_TEMPLATES.items():
             for t in ts:
                 sims = nearest_by_task(side, fill(t), train)

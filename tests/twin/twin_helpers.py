@@ -62,35 +62,28 @@ def running_rig(task: str, index: int, fps: float, placement_seed: int = 0, **kw
 
 def _rig_main(conn, task: str, index: int, fps: float, placement_seed: int, nice: int, kw: dict) -> None:
     """The rig process: build the rig, answer the parent's calls until it says ``close``."""
-    if nice:
-        try:
-            os.nice(nice)
-        except OSError:  # lowering niceness needs CAP_SYS_NICE: run at the default priority
-            pass
+    from swim_flow.node import _set_nice  # the runtime's own way to apply a node's nice (warns if not allowed)
+
+    _set_nice(nice)
     try:
-        ctx = running_rig(task, index, fps, placement_seed, **kw)
-        rig = ctx.__enter__()
-    except BaseException as exc:  # the parent shows why the rig did not come up
+        with running_rig(task, index, fps, placement_seed, **kw) as rig:
+            calls = {"status": lambda n: rig.device.status(n), "truth": lambda: rig.plant.truth(),
+                     "close_stream": lambda: rig.stream.close()}
+            conn.send(("ok", {"endpoint": rig.endpoint, "camera_url": rig.camera_url,
+                              "experimenter_url": rig.experimenter_url}))
+            while True:
+                try:
+                    name, args = conn.recv()
+                except EOFError:  # the parent went away
+                    break
+                if name == "close":
+                    break
+                try:
+                    conn.send(("ok", calls[name](*args)))
+                except Exception as exc:  # noqa: BLE001 - the parent re-raises it
+                    conn.send(("error", repr(exc)))
+    except BaseException as exc:  # the parent shows why the rig did not come up (or went down)
         conn.send(("error", repr(exc)))
-        return
-    calls = {"status": lambda n: rig.device.status(n), "truth": lambda: rig.plant.truth(),
-             "close_stream": lambda: rig.stream.close()}
-    try:
-        conn.send(("ok", {"endpoint": rig.endpoint, "camera_url": rig.camera_url,
-                          "experimenter_url": rig.experimenter_url}))
-        while True:
-            try:
-                name, args = conn.recv()
-            except EOFError:  # the parent went away
-                break
-            if name == "close":
-                break
-            try:
-                conn.send(("ok", calls[name](*args)))
-            except Exception as exc:  # noqa: BLE001 - the parent re-raises it
-                conn.send(("error", repr(exc)))
-    finally:
-        ctx.__exit__(None, None, None)
 
 
 class _Part:
