@@ -33,6 +33,7 @@ FORMAT_VERSION = 1
 KINDS = ("deployable", "diagnostics", "training")
 WEIGHTS, CONFIG, META = "model.safetensors", "config.json", "meta.json"
 OPTIM_T, OPTIM_J = "optimizer.safetensors", "optimizer.json"
+EMA_T = "ema.safetensors"
 
 
 class CheckpointError(UserError, RuntimeError):
@@ -65,8 +66,11 @@ def _export_state(model: torch.nn.Module, kind: str) -> tuple[dict[str, torch.Te
 
 def save_checkpoint(model: torch.nn.Module, out_dir: str | Path, normalizers: dict[str, Normalizer],
                     fingerprint: str, kind: str = "deployable", step: int = 0,
-                    optimizer: Optional[torch.optim.Optimizer] = None, extra: Optional[dict[str, Any]] = None) -> Path:
-    """Write a checkpoint atomically (temp dir + rename)."""
+                    optimizer: Optional[torch.optim.Optimizer] = None, extra: Optional[dict[str, Any]] = None,
+                    ema: Optional[torch.nn.Module] = None) -> Path:
+    """Write a checkpoint atomically (temp dir + rename). ``ema`` (a training checkpoint's weight
+    average, ``torch.optim.swa_utils.AveragedModel``) is stored beside the optimizer state so that
+    a resumed run continues the same average."""
     if kind not in KINDS:
         raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
     model = getattr(model, "module", model)  # unwrap DDP
@@ -89,6 +93,8 @@ def save_checkpoint(model: torch.nn.Module, out_dir: str | Path, normalizers: di
         ot["rng.torch"] = torch.get_rng_state()
         save_file(ot, str(tmp / OPTIM_T))
         (tmp / OPTIM_J).write_text(json.dumps(oj))
+    if ema is not None:
+        save_file({k: v.detach().cpu().contiguous().clone() for k, v in ema.state_dict().items()}, str(tmp / EMA_T))
     if out_dir.exists():
         old = out_dir.with_name(out_dir.name + ".old")
         shutil.rmtree(old, ignore_errors=True)
@@ -200,6 +206,19 @@ def load_optimizer(ckpt_dir: str | Path, opt: torch.optim.Optimizer) -> None:
     opt.load_state_dict({"state": state, "param_groups": oj["param_groups"]})
     if "rng.torch" in tensors:
         torch.set_rng_state(tensors["rng.torch"])
+
+
+def load_ema(ckpt_dir: str | Path, ema: torch.nn.Module) -> None:
+    """Restore a training checkpoint's weight average into ``ema`` (an ``AveragedModel``)."""
+    d = Path(ckpt_dir)
+    if not (d / EMA_T).is_file():
+        raise CheckpointError(f"{d}: no weight average ({EMA_T}) in this training checkpoint; "
+                              "it was trained without train.ema_decay")
+    try:
+        tensors = load_file(str(d / EMA_T))
+        ema.load_state_dict(tensors, strict=True)
+    except Exception as e:  # a corrupt file or one of another model
+        raise CheckpointError(f"{d / EMA_T}: cannot restore the weight average ({type(e).__name__}: {e})") from None
 
 
 def export_checkpoint(src: str | Path, out_dir: str | Path, dtype: str = "float16",

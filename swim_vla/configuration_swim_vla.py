@@ -177,6 +177,10 @@ class TrainConfig:
     # start is a wind-up whose direction the expert picks per demo, and weighting starts takes
     # batches from its long wrap phase (docs/policy.md, the grasping regression).
     start_tasks: tuple[str, ...] = ("packing", "reaching", "grasping")
+    # Exponential moving average of the weights (0: off). The deployable checkpoint is the average,
+    # as in Diffusion Policy: batch-4 updates leave the last weights noisy (two trainings of one
+    # recipe differ by 3-6 held-out conditions, docs/policy.md).
+    ema_decay: float = 0.0
 
 
 @dataclass
@@ -295,6 +299,8 @@ class SwimVLAConfig:
         if tr.start_weight <= 0:
             raise ConfigError(f"train.start_weight must be > 0, got {tr.start_weight}")
         pos("train.start_steps", tr.start_steps)
+        if not 0.0 <= tr.ema_decay < 1.0:
+            raise ConfigError(f"train.ema_decay must be in [0, 1) (0: no averaging), got {tr.ema_decay}")
         from spirob.scene import Task
 
         known = [t.value for t in Task]

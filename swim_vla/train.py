@@ -1,6 +1,6 @@
 """Training loop (Diffusion-Policy style, kept flat on purpose so it reads top to bottom).
 
-AdamW + linear warmup + cosine decay, optional bf16 autocast, gradient clipping, periodic
+AdamW + linear warmup + cosine decay, an optional EMA of the weights, optional bf16 autocast, gradient clipping, periodic
 training checkpoints with resume, tqdm progress, metrics CSV and a loss-curve PNG. Distributed
 when launched by ``torchrun`` (NCCL on GPUs, gloo on CPU); LoRA on the trunk whenever the config
 names ``trunk.pretrained_dir``.
@@ -24,7 +24,7 @@ from torch.utils.data import DataLoader, DistributedSampler, RandomSampler, Weig
 from swim_flow.errors import UserError
 
 from .augment import random_shift
-from .checkpoint import load_model, load_optimizer, read_checkpoint, save_checkpoint
+from .checkpoint import load_ema, load_model, load_optimizer, read_checkpoint, save_checkpoint
 from .configuration_swim_vla import ConfigError, SwimVLAConfig
 from .modeling_swim_vla import SwimVLAModel
 from .normalization import normalizers_from_stats
@@ -151,6 +151,11 @@ def train(cfg: SwimVLAConfig, out_dir: str | Path, dataset: Any = None, data_dir
     model = SwimVLAModel(cfg).to(dev)
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=cfg.train.lr, betas=cfg.train.betas, weight_decay=cfg.train.weight_decay)
+    ema = None
+    if cfg.train.ema_decay > 0:  # the average the deployable checkpoint is made of
+        from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+
+        ema = AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(cfg.train.ema_decay), use_buffers=True)
     start = 0
     ckpt = latest_checkpoint(out_dir) if resume else None
     if ckpt is not None:
@@ -162,6 +167,8 @@ def train(cfg: SwimVLAConfig, out_dir: str | Path, dataset: Any = None, data_dir
         loaded, _, _ = load_model(ckpt, ("training",))
         model.load_state_dict(loaded.state_dict())
         load_optimizer(ckpt, opt)
+        if ema is not None:
+            load_ema(ckpt, ema)
         start = int(meta["step"])
     torch.manual_seed(cfg.train.seed * 1000 + rank + start)  # per-rank noise/dropout stream
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda(cfg, total), last_epoch=start - 1) if start else \
@@ -221,6 +228,8 @@ def train(cfg: SwimVLAConfig, out_dir: str | Path, dataset: Any = None, data_dir
             torch.nn.utils.clip_grad_norm_(params, cfg.train.grad_clip)
             opt.step()
             sched.step()
+            if ema is not None:
+                ema.update_parameters(model)
             step += 1
             n_log += b["images"].shape[0] * world
             for k in ("loss", "action_loss", "vsp_loss", "vsp_px", "ground_px"):
@@ -242,7 +251,8 @@ def train(cfg: SwimVLAConfig, out_dir: str | Path, dataset: Any = None, data_dir
                         pbar.set_postfix(loss=f"{row['loss']:.4f}", **({"vsp_px": f"{row['vsp_px']:.1f}"} if "vsp_px" in row else {}))
             if step % cfg.train.checkpoint_every == 0 or step == total:
                 if is_main:
-                    save_checkpoint(model, out_dir / CKPT_DIR / f"step_{step:07d}", norms, fingerprint, "training", step, opt)
+                    save_checkpoint(model, out_dir / CKPT_DIR / f"step_{step:07d}", norms, fingerprint, "training", step, opt,
+                                    ema=ema)
                     _prune(out_dir / CKPT_DIR)
                 if world > 1:
                     dist.barrier()
@@ -253,9 +263,10 @@ def train(cfg: SwimVLAConfig, out_dir: str | Path, dataset: Any = None, data_dir
         if pbar is not None:
             pbar.close()
         csv_f.close()
-        result["policy"] = str(save_checkpoint(model, out_dir / "policy", norms, fingerprint, "deployable", step))
+        final = model if ema is None else ema.module  # the weight average, when the config asks for one
+        result["policy"] = str(save_checkpoint(final, out_dir / "policy", norms, fingerprint, "deployable", step))
         if model.vsp is not None or model.grounding is not None:
-            result["policy_diagnostics"] = str(save_checkpoint(model, out_dir / "policy_diagnostics", norms, fingerprint,
+            result["policy_diagnostics"] = str(save_checkpoint(final, out_dir / "policy_diagnostics", norms, fingerprint,
                                                                "diagnostics", step))
         result["plot"] = str(plot_curves(out_dir / METRICS, out_dir / "loss_curves.png", cfg.method))
     if world > 1:

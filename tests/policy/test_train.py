@@ -6,6 +6,7 @@ import argparse
 import csv
 import os
 import socket
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -37,6 +38,61 @@ def test_train_writes_outputs_and_resumes(tmp_path):
     # resuming against a different dataset is refused
     with pytest.raises(ValueError, match="fingerprint"):
         train(cfg, tmp_path, dataset=SyntheticDemoDataset(8, seed=2), steps=9, resume=True, progress=False)
+
+
+def _weights(ckpt) -> dict:
+    from safetensors.torch import load_file
+
+    return load_file(str(ckpt / "model.safetensors"))
+
+
+def load_file_ema(ckpt) -> dict:
+    from safetensors.torch import load_file
+
+    return load_file(str(ckpt / "ema.safetensors"))
+
+
+def test_ema_ships_the_weight_average_and_resumes_it(tmp_path):
+    """With train.ema_decay the deployable checkpoint is the average of the weights, not the last
+    ones, and a resumed run continues the same average (its count goes on from the checkpoint)."""
+    from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+
+    from swim_vla.checkpoint import CheckpointError, load_ema
+
+    ds = SyntheticDemoDataset(8, seed=1)
+    cfg = tiny_config("swim_vla", **{"train.checkpoint_every": 3, "train.log_every": 1, "train.batch_size": 4,
+                                     "train.ema_decay": 0.5})
+    straight = train(cfg, tmp_path / "straight", dataset=ds, steps=6, progress=False)
+    train(cfg, tmp_path / "split", dataset=ds, steps=3, progress=False)
+    split = train(cfg, tmp_path / "split", dataset=ds, steps=6, resume=True, progress=False)
+    for run, result in (("straight", straight), ("split", split)):
+        last_raw = _weights(tmp_path / run / "checkpoints" / "step_0000006")
+        shipped = _weights(Path(result["policy"]))
+        changed = [n for n, v in shipped.items() if not torch.equal(v, last_raw[n])]
+        assert len(changed) > len(shipped) // 2, run  # the average, not the last step's weights
+        avg = load_file_ema(tmp_path / run / "checkpoints" / "step_0000006")
+        assert int(avg["n_averaged"]) == 6, run  # the resumed run went on counting from step 3
+        k = changed[0]
+        torch.testing.assert_close(avg[f"module.{k}"], shipped[k])
+    # the average is what the training checkpoint holds, and a run without one is told so
+    model = SwimVLAModel(cfg)
+    ema = AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(0.5), use_buffers=True)
+    load_ema(tmp_path / "straight" / "checkpoints" / "step_0000006", ema)
+    torch.testing.assert_close(ema.module.state_dict()[k], _weights(Path(straight["policy"]))[k])
+    plain = tiny_config("swim_vla", **{"train.checkpoint_every": 3, "train.batch_size": 4})
+    train(plain, tmp_path / "plain", dataset=ds, steps=3, progress=False)
+    with pytest.raises(CheckpointError, match="no weight average"):
+        load_ema(tmp_path / "plain" / "checkpoints" / "step_0000003", ema)
+    # resuming a plain run with the average switched on is a config change, refused
+    with pytest.raises(ValueError, match="config differs"):
+        train(cfg, tmp_path / "plain", dataset=ds, steps=6, resume=True, progress=False)
+
+
+def test_ema_decay_is_validated():
+    from swim_vla.configuration_swim_vla import ConfigError
+
+    with pytest.raises(ConfigError, match="train.ema_decay"):
+        tiny_config("swim_vla", **{"train.ema_decay": 1.0})
 
 
 def _make_pretrained_llama(path, hidden=64):
