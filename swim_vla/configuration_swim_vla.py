@@ -179,7 +179,8 @@ class TrainConfig:
     start_tasks: tuple[str, ...] = ("packing", "reaching", "grasping")
     # Exponential moving average of the weights (0: off). The deployable checkpoint is the average,
     # as in Diffusion Policy: batch-4 updates leave the last weights noisy (two trainings of one
-    # recipe differ by 3-6 held-out conditions, docs/policy.md).
+    # recipe differ by 3-6 held-out conditions). Measured on the shipped recipe at 0.999: no gain
+    # beyond the spread between test draws (docs/policy.md, "Two more levers"), so it stays off.
     ema_decay: float = 0.0
 
 

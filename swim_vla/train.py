@@ -1,9 +1,9 @@
 """Training loop (Diffusion-Policy style, kept flat on purpose so it reads top to bottom).
 
-AdamW + linear warmup + cosine decay, an optional EMA of the weights, optional bf16 autocast, gradient clipping, periodic
-training checkpoints with resume, tqdm progress, metrics CSV and a loss-curve PNG. Distributed
-when launched by ``torchrun`` (NCCL on GPUs, gloo on CPU); LoRA on the trunk whenever the config
-names ``trunk.pretrained_dir``.
+AdamW + linear warmup + cosine decay, an optional EMA of the weights, optional bf16 autocast,
+gradient clipping, periodic training checkpoints with resume, tqdm progress, metrics CSV and a
+loss-curve PNG. Distributed when launched by ``torchrun`` (NCCL on GPUs, gloo on CPU); LoRA on the
+trunk whenever the config names ``trunk.pretrained_dir``.
 """
 
 from __future__ import annotations

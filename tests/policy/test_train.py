@@ -40,16 +40,10 @@ def test_train_writes_outputs_and_resumes(tmp_path):
         train(cfg, tmp_path, dataset=SyntheticDemoDataset(8, seed=2), steps=9, resume=True, progress=False)
 
 
-def _weights(ckpt) -> dict:
+def _tensors(ckpt, name: str = "model.safetensors") -> dict:
     from safetensors.torch import load_file
 
-    return load_file(str(ckpt / "model.safetensors"))
-
-
-def load_file_ema(ckpt) -> dict:
-    from safetensors.torch import load_file
-
-    return load_file(str(ckpt / "ema.safetensors"))
+    return load_file(str(ckpt / name))
 
 
 def test_ema_ships_the_weight_average_and_resumes_it(tmp_path):
@@ -66,11 +60,11 @@ def test_ema_ships_the_weight_average_and_resumes_it(tmp_path):
     train(cfg, tmp_path / "split", dataset=ds, steps=3, progress=False)
     split = train(cfg, tmp_path / "split", dataset=ds, steps=6, resume=True, progress=False)
     for run, result in (("straight", straight), ("split", split)):
-        last_raw = _weights(tmp_path / run / "checkpoints" / "step_0000006")
-        shipped = _weights(Path(result["policy"]))
+        last_raw = _tensors(tmp_path / run / "checkpoints" / "step_0000006")
+        shipped = _tensors(Path(result["policy"]))
         changed = [n for n, v in shipped.items() if not torch.equal(v, last_raw[n])]
         assert len(changed) > len(shipped) // 2, run  # the average, not the last step's weights
-        avg = load_file_ema(tmp_path / run / "checkpoints" / "step_0000006")
+        avg = _tensors(tmp_path / run / "checkpoints" / "step_0000006", "ema.safetensors")
         assert int(avg["n_averaged"]) == 6, run  # the resumed run went on counting from step 3
         k = changed[0]
         torch.testing.assert_close(avg[f"module.{k}"], shipped[k])
@@ -78,7 +72,7 @@ def test_ema_ships_the_weight_average_and_resumes_it(tmp_path):
     model = SwimVLAModel(cfg)
     ema = AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(0.5), use_buffers=True)
     load_ema(tmp_path / "straight" / "checkpoints" / "step_0000006", ema)
-    torch.testing.assert_close(ema.module.state_dict()[k], _weights(Path(straight["policy"]))[k])
+    torch.testing.assert_close(ema.module.state_dict()[k], _tensors(Path(straight["policy"]))[k])
     plain = tiny_config("swim_vla", **{"train.checkpoint_every": 3, "train.batch_size": 4})
     train(plain, tmp_path / "plain", dataset=ds, steps=3, progress=False)
     with pytest.raises(CheckpointError, match="no weight average"):
