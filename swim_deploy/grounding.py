@@ -8,7 +8,9 @@ the instruction asks for is the target's (sign of its y) or, in packing, the nam
 For every held-out condition the policy is queried once on the reset observation (the query that
 starts both deployments). For reaching/grasping scenes with an object on the other side of the
 robot, the instruction is also *renamed* to that object: a policy that grounds the instruction
-bends the other way. Rows are broken down by task, shape, colour, bearing and layout; with an
+bends the other way. In packing the direction word is flipped ("left" <-> "right") the same way,
+and the side the reset curve already bends to is recorded: a policy that reads the image instead
+of the word follows the start bend. Rows are broken down by task, shape, colour, bearing and layout; with an
 evaluation's ``results.jsonl`` the outcome of each rollout is joined in.
 """
 
@@ -25,6 +27,7 @@ from tqdm import tqdm
 
 from spirob.sampling import sample_conditions
 from spirob.scene import Direction, SceneSpec, Task
+from swim_demos.mirror import mirror_instruction
 
 #: a chunk whose tendon difference is below this (N m summed over the chunk) bends to no side
 SIDE_DEADBAND = 1e-3
@@ -49,6 +52,7 @@ class GroundingRow:
     sequence_side: Optional[int] = None  # side of that rollout's whole command sequence U
     located_px: Optional[float] = None  # error of the policy's own target estimate (locator / grounding head), px
     located_side: Optional[int] = None  # side of the robot's axis that estimate lies on (+1 left)
+    start_bend: Optional[int] = None  # packing: side the reset curve bends to (sign of its summed joints)
 
     @property
     def right_side(self) -> bool:
@@ -90,6 +94,12 @@ def diagnose(policy_dir: str | Path, tasks: tuple[str, ...] = ("packing", "reach
         success, seq_side = outcomes.get(spec.condition_id, (None, None))
         row = GroundingRow(spec.condition_id, spec.task.value, spec.instruction, wanted_side(spec), chunk_side(first),
                            success=success, sequence_side=seq_side)
+        if spec.task is Task.PACKING:
+            row.start_bend = int(np.sign(sum(spec.robot.reset_joints)))
+            flipped = mirror_instruction(spec.instruction)
+            if flipped != spec.instruction:
+                renamed = policy.predict(obs.image, flipped, obs.tendon_lengths, seed=seed).commands
+                row.renamed_to, row.renamed_chosen = ("right" if row.wanted > 0 else "left"), chunk_side(renamed)
         tgt = spec.target
         if tgt is not None:
             row.shape, row.colour = tgt.shape.value, tgt.colour.value
@@ -160,6 +170,20 @@ def report(rows: list[GroundingRow], title: str) -> str:
                 e = np.array([r.located_px for r in sel])
                 out.append(f"| {t} | {np.median(e):.1f} | {e.mean():.1f} | "
                            f"{sum(r.located_side == r.wanted for r in sel)}/{len(sel)} |")
+        out.append("")
+    pack = [r for r in rows if r.task == "packing" and r.start_bend is not None]
+    if pack:
+        out += ["Packing: does the first chunk read the direction word or the reset curve? (start bend = the side "
+                "the body already bends to at reset)", "",
+                "| start bend | scenes | right side | first chunk bends with the start bend | success |",
+                "|---|---|---|---|---|"]
+        for label, sel in (("towards the asked side", [r for r in pack if r.start_bend == r.wanted]),
+                           ("against the asked side", [r for r in pack if r.start_bend == -r.wanted]),
+                           ("straight", [r for r in pack if r.start_bend == 0])):
+            if sel:
+                done = [r for r in sel if r.success is not None]
+                out.append(f"| {label} | {len(sel)} | {_frac(sel)} | {sum(r.chosen == r.start_bend for r in sel)}/{len(sel)} | "
+                           + (f"{sum(r.success for r in done)}/{len(done)}" if done else "-") + " |")
         out.append("")
     for label, key in (("wanted side", lambda r: "left" if r.wanted > 0 else "right"),
                        ("target shape", lambda r: r.shape), ("target colour", lambda r: r.colour),

@@ -150,3 +150,36 @@ def test_grounding_report_matches_direct_policy_queries(setup, tmp_path):
     assert rows[1]["success"] is None  # condition 1 was not (that evaluation ran 1 condition)
     assert "| reaching |" in r.stdout and "estimate on the target's side" in (tmp_path / "g" / "grounding.md").read_text()
     env.close()
+
+
+def test_grounding_flips_the_packing_direction_and_records_the_start_bend(setup, tmp_path):
+    import numpy as np
+
+    from spirob.env import SpiRobEnv
+    from spirob.sampling import sample_conditions
+    from swim_deploy.grounding import chunk_side
+    from swim_vla.policy import Policy
+
+    ckpt = setup / "out" / "swim_vla" / "train" / "policy"
+    if not ckpt.is_dir():
+        pytest.skip("needs the first test's training run")
+    r = subprocess.run([sys.executable, "-m", "swim_flow.cli", "benchmark", "grounding", "--policy", str(ckpt),
+                        "--out", str(tmp_path / "g"), "--task", "packing", "--conditions", "3", "--no-progress"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    rows = [json.loads(ln) for ln in (tmp_path / "g" / "grounding.jsonl").read_text().splitlines()]
+    specs = sample_conditions("packing", "test", n=3)
+    pol, env = Policy.load(ckpt), SpiRobEnv()
+    for row, spec in zip(rows, specs):
+        asked = spec.direction.value
+        other = "right" if asked == "left" else "left"
+        assert asked in spec.instruction and row["renamed_to"] == other
+        obs = env.reset(spec)
+        flipped = pol.predict(obs.image, spec.instruction.replace(asked, other), obs.tendon_lengths, seed=0).commands
+        assert row["renamed_chosen"] == chunk_side(flipped)
+        assert row["start_bend"] == int(np.sign(sum(spec.robot.reset_joints))) != 0
+    env.close()
+    report = (tmp_path / "g" / "grounding.md").read_text()
+    assert "first chunk bends with the start bend" in report
+    n = sum(1 for s in specs if np.sign(sum(s.robot.reset_joints)) == (1 if s.direction.value == "left" else -1))
+    assert (f"| towards the asked side | {n} |" in report) if n else ("towards the asked side" not in report)
