@@ -128,6 +128,11 @@ def _frac(rows: list[GroundingRow]) -> str:
     return f"{k}/{len(rows)}" if rows else "-"
 
 
+def _wins(rows: list[GroundingRow]) -> str:
+    """Successes among rows with a joined outcome ("-" without an evaluation)."""
+    return f"{sum(r.success for r in rows)}/{len(rows)}" if rows else "-"
+
+
 def _seq(rows: list[GroundingRow]) -> str:
     sel = [r for r in rows if r.sequence_side is not None]
     return f"{sum(r.sequence_side == r.wanted for r in sel)}/{len(sel)}" if sel else "-"
@@ -156,7 +161,7 @@ def report(rows: list[GroundingRow], title: str) -> str:
         ws = [r for r in sel if r.success is not None and not r.right_side]
         out.append(f"| {t} | {_frac(sel)} | {sum(r.chosen == 0 for r in sel)} | "
                    + (f"{follow} / {stay} / {len(ren) - follow - stay} of {len(ren)}" if ren else "-")
-                   + f" | {sum(r.success for r in rs)}/{len(rs)} | {sum(r.success for r in ws)}/{len(ws)} | "
+                   + f" | {_wins(rs)} | {_wins(ws)} | "
                    + _seq(sel) + " |")
     out.append("")
     loc = [r for r in rows if r.located_px is not None]
@@ -183,7 +188,7 @@ def report(rows: list[GroundingRow], title: str) -> str:
             if sel:
                 done = [r for r in sel if r.success is not None]
                 out.append(f"| {label} | {len(sel)} | {_frac(sel)} | {sum(r.chosen == r.start_bend for r in sel)}/{len(sel)} | "
-                           + (f"{sum(r.success for r in done)}/{len(done)}" if done else "-") + " |")
+                           f"{_wins(done)} |")
         out.append("")
     for label, key in (("wanted side", lambda r: "left" if r.wanted > 0 else "right"),
                        ("target shape", lambda r: r.shape), ("target colour", lambda r: r.colour),
