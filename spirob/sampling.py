@@ -225,6 +225,9 @@ RECT_ASPECT = (0.45, 0.8)
 #: Fraction of key cells assigned to the test split.
 TEST_FRACTION = 0.5
 MAX_TRIES = 200
+#: Extra entry of a condition's seed key for its *confuser* coin (see ``get_condition``): a stream
+#: of its own, so a condition whose coin says no is drawn exactly as with ``confusers=0``.
+CONFUSER_STREAM = 7919
 
 
 def split_of_cell(task: Task, cell: tuple) -> str:
@@ -363,8 +366,11 @@ def _valid(spec: SceneSpec) -> bool:
 
 
 def _sample_object_scene(
-    task: Task, rng: np.random.Generator, split: str, phrasing: Phrasing, keep_shape: Shape | None = None
+    task: Task, rng: np.random.Generator, split: str, phrasing: Phrasing, keep_shape: Shape | None = None,
+    confuser: bool = False,
 ) -> SceneSpec:
+    """One reaching/grasping scene; ``confuser``: the first distractor takes the target's colour
+    and another shape, so only the shape tells the two apart."""
     shapes, colours = list(Shape), list(Colour)
     for _ in range(MAX_TRIES):
         drawn, colour = shapes[rng.integers(len(shapes))], colours[rng.integers(len(colours))]
@@ -386,6 +392,10 @@ def _sample_object_scene(
                 break
             # The instruction must stay unambiguous: no distractor repeats the target's name.
             d_shape, d_colour = shapes[rng.integers(len(shapes))], colours[rng.integers(len(colours))]
+            if confuser and len(objects) == 1:
+                d_colour = colour
+                if d_shape is shape:
+                    d_shape = shapes[(shapes.index(shape) + 1 + int(rng.integers(len(shapes) - 1))) % len(shapes)]
             if (d_shape, d_colour) == (shape, colour):
                 continue
             ws = DEFAULT_WORKSPACE
@@ -427,12 +437,14 @@ def sample_conditions(
     n: int | None = None,
     seed: int = 0,
     phrasing: Phrasing | str = Phrasing.TRAIN,
+    confusers: float = 0.0,
 ) -> list[SceneSpec]:
     """The ``split`` conditions of ``task``: ``n`` of them (default: the paper's count).
 
     Reproducible: the same (task, split, seed) gives the same list, and a longer list extends a
     shorter one (condition i depends only on (task, split, seed, i)). ``phrasing="heldout"``
-    words the instructions with templates never used in training.
+    words the instructions with templates never used in training. ``confusers``: see
+    ``get_condition``.
     """
     try:
         task = Task(task)
@@ -447,12 +459,12 @@ def sample_conditions(
         n = default_count(task, split)
     if not isinstance(n, int) or n < 0:
         raise ValueError(f"n: must be a non-negative integer, got {n!r}")
-    return [get_condition(task, split, i, seed, phrasing) for i in range(n)]
+    return [get_condition(task, split, i, seed, phrasing, confusers=confusers) for i in range(n)]
 
 
 def get_condition(
     task: Task | str, split: str, index: int, seed: int = 0, phrasing: Phrasing | str = Phrasing.TRAIN,
-    draw: int = 0,
+    draw: int = 0, confusers: float = 0.0,
 ) -> SceneSpec:
     """Condition ``index`` of a split (only that condition's stream is drawn).
 
@@ -461,6 +473,12 @@ def get_condition(
     shape), id ``<task>-<split>-<index>.d<draw>``. The demonstration generator fills a training
     slot whose condition the expert cannot solve with the next redraw, so the per-shape
     balance of the dataset survives conditions the expert fails on (``swim_demos.generate``).
+
+    ``confusers`` (training layouts only, reaching/grasping): the probability that the scene's
+    first distractor has the target's colour and another shape, so that only the shape tells
+    them apart (a lever for a policy that finds targets by colour). The coin has its own stream:
+    a condition it spares is the very condition drawn with ``confusers=0``, and the test split,
+    which is never given the option, stays the paper's.
     """
     task = Task(task)
     _check_split(split)
@@ -468,12 +486,28 @@ def get_condition(
         raise ValueError(f"index: must be a non-negative integer, got {index!r}")
     if not isinstance(draw, int) or draw < 0:
         raise ValueError(f"draw: must be a non-negative integer, got {draw!r}")
+    confuser = _confuser_coin(task, split, confusers, seed, index, draw)
     key = [int(seed), list(Task).index(task), SPLITS.index(split), index] + ([draw] if draw else [])
     rng = np.random.default_rng(key)
     if task is Task.PACKING:
         spec = _sample_packing(rng, split, index, Phrasing(phrasing))
     else:
         shape = get_condition(task, split, index, seed, phrasing).target.shape if draw else None
-        spec = _sample_object_scene(task, rng, split, Phrasing(phrasing), shape)
+        spec = _sample_object_scene(task, rng, split, Phrasing(phrasing), shape, confuser)
     cid = f"{task.value}-{split}-{index:04d}" + (f".d{draw}" if draw else "")
     return replace(spec, condition_id=cid).validate()
+
+
+def _confuser_coin(task: Task, split: str, confusers: float, seed: int, index: int, draw: int) -> bool:
+    """Whether condition (index, draw) gets a same-colour distractor (``get_condition``)."""
+    if isinstance(confusers, bool) or not isinstance(confusers, (int, float)) or not 0.0 <= confusers <= 1.0:
+        raise ValueError(f"confusers: must be a number in [0, 1], got {confusers!r}")
+    if confusers == 0.0:
+        return False
+    if split != "train":
+        raise ValueError(f"confusers: only training layouts may be changed (split {split!r}); "
+                         "the test split stays the paper's")
+    if task is Task.PACKING:
+        return False
+    key = [int(seed), list(Task).index(task), SPLITS.index(split), index, draw, CONFUSER_STREAM]
+    return bool(np.random.default_rng(key).random() < confusers)

@@ -31,6 +31,9 @@ def register(subparsers: Any) -> None:
                         "whose condition the expert cannot solve is redrawn (same split, same "
                         "shape/direction); 1 = never redraw; a resume with a larger value "
                         "retries the failed slots (default 24)")
+    g.add_argument("--confusers", type=float, default=0.0, metavar="P",
+                   help="share of reaching/grasping training layouts whose first distractor has the "
+                        "target's colour and another shape (default 0: the paper's sampler)")
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
     g.set_defaults(func=_generate)
 
@@ -56,7 +59,7 @@ def _generate(args: argparse.Namespace) -> int:
 
     cfg = GenerateConfig(out=args.out, tasks=tuple(args.task or TASKS), conditions=args.conditions,
                          workers=args.workers, seed=args.seed, n_per_condition=args.per_condition,
-                         max_draws=args.max_draws,
+                         max_draws=args.max_draws, confusers=args.confusers,
                          progress=not args.no_progress)
     try:
         run = generate(cfg)

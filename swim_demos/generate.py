@@ -59,6 +59,9 @@ class GenerateConfig:
     sampler_seed: int = 0  # the condition split's seed (spirob.sampling); keep 0 = paper splits
     #: Conditions tried per slot (the slot's own + redraws) before it is recorded as failed.
     max_draws: int = 24
+    #: Share of reaching/grasping training layouts given a distractor of the target's colour and
+    #: another shape (``spirob.sampling.get_condition``); 0 = the paper's sampler.
+    confusers: float = 0.0
     progress: bool = True
 
     def validate(self) -> "GenerateConfig":
@@ -77,14 +80,21 @@ class GenerateConfig:
             raise ValueError(f"n_per_condition: must be >= 1, got {self.n_per_condition}")
         if self.split not in ("train", "test"):
             raise ValueError(f"split: must be 'train' or 'test', got {self.split!r}")
+        if not 0.0 <= self.confusers <= 1.0:
+            raise ValueError(f"confusers: must be in [0, 1], got {self.confusers}")
+        if self.confusers and self.split != "train":
+            raise ValueError("confusers: only training layouts may be changed; the test split stays the paper's")
         return self
 
     def identity(self) -> dict[str, Any]:
         """The settings that must match for a resume to be valid. ``max_draws`` is not one of
         them: draws are deterministic, so a slot filled at draw k is the same under any larger
         cap, and a resume with a larger cap retries just the slots that failed."""
-        return {"seed": self.seed, "n_per_condition": self.n_per_condition, "split": self.split,
-                "sampler_seed": self.sampler_seed}
+        ident = {"seed": self.seed, "n_per_condition": self.n_per_condition, "split": self.split,
+                 "sampler_seed": self.sampler_seed}
+        if self.confusers:  # absent at 0, so datasets made before the option still resume
+            ident["confusers"] = self.confusers
+        return ident
 
 
 def condition_seed(base_seed: int, condition_id: str) -> int:
@@ -107,6 +117,7 @@ class Job:
     split: str = "train"
     sampler_seed: int = 0
     max_draws: int = 1
+    confusers: float = 0.0
 
     @property
     def slot(self) -> str:
@@ -119,7 +130,8 @@ class Job:
 
         if k == 0:
             return SceneSpec.from_dict(self.spec)
-        return get_condition(self.task, self.split, self.index, self.sampler_seed, draw=k)
+        return get_condition(self.task, self.split, self.index, self.sampler_seed, draw=k,
+                             confusers=self.confusers)
 
 
 # ----- worker side ------------------------------------------------------------------------------
@@ -267,11 +279,13 @@ def plan_jobs(cfg: GenerateConfig) -> list[Job]:
 
     jobs: list[Job] = []
     for task in cfg.tasks:
-        specs = sample_conditions(task, cfg.split, n=cfg.conditions, seed=cfg.sampler_seed)
+        specs = sample_conditions(task, cfg.split, n=cfg.conditions, seed=cfg.sampler_seed,
+                                  confusers=cfg.confusers)
         n_draws = cfg.max_draws if cfg.split == "train" else 1
         for i, spec in enumerate(specs):
             jobs.append(Job(task, len(jobs), spec.to_dict(), cfg.seed, cfg.n_per_condition, cfg.out,
-                            index=i, split=cfg.split, sampler_seed=cfg.sampler_seed, max_draws=n_draws))
+                            index=i, split=cfg.split, sampler_seed=cfg.sampler_seed, max_draws=n_draws,
+                            confusers=cfg.confusers))
     return jobs
 
 

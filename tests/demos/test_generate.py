@@ -304,3 +304,28 @@ def test_second_generation_into_same_folder_is_refused(tmp_path: Path) -> None:
             generate(GenerateConfig(out=str(tmp_path), tasks=("packing",), conditions=1, progress=False))
     finally:
         held.close()
+
+
+def test_confuser_generation_plans_the_confuser_layouts_and_keeps_old_manifests_resumable(tmp_path: Path) -> None:
+    """``--confusers P`` reaches the sampler for the slots and their redraws, is part of a
+    dataset's identity only when set (so datasets made before the option resume), and is refused
+    for the test split and outside [0, 1]."""
+    from spirob.sampling import get_condition
+    from spirob.scene import SceneSpec
+    from swim_demos.generate import plan_jobs
+
+    plain = GenerateConfig(out=str(tmp_path), tasks=("reaching",), conditions=6, progress=False)
+    conf = GenerateConfig(out=str(tmp_path), tasks=("reaching",), conditions=6, confusers=1.0, progress=False)
+    assert "confusers" not in plain.identity() and conf.identity()["confusers"] == 1.0
+    jobs = plan_jobs(conf)
+    assert [SceneSpec.from_dict(j.spec) for j in jobs] == [get_condition("reaching", "train", i, confusers=1.0)
+                                                          for i in range(6)]
+    assert jobs[0].draw(1) == get_condition("reaching", "train", 0, draw=1, confusers=1.0)
+    assert [j.spec for j in jobs] != [j.spec for j in plan_jobs(plain)]
+    with pytest.raises(ValueError, match="confusers: only training layouts"):
+        GenerateConfig(out=str(tmp_path), split="test", confusers=0.5).validate()
+    with pytest.raises(ValueError, match=r"confusers: must be in \[0, 1\]"):
+        GenerateConfig(out=str(tmp_path), confusers=2.0).validate()
+    proc = subprocess.run([sys.executable, "-m", "swim_flow.cli", "demos", "generate", "--out", str(tmp_path / "x"),
+                           "--confusers", "-1"], capture_output=True, text=True)
+    assert proc.returncode == 2 and "confusers: must be in [0, 1], got -1.0" in proc.stderr

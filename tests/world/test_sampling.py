@@ -199,3 +199,38 @@ def test_redraws_keep_the_slot_variables_and_the_split(task):
             assert d.direction == first.direction and d.robot != first.robot
         else:
             assert d.target.shape == first.target.shape and (d.target.x, d.target.y) != (first.target.x, first.target.y)
+
+
+@pytest.mark.parametrize("task", [Task.REACHING, Task.GRASPING])
+def test_confuser_layouts_add_a_same_colour_distractor_and_spare_the_rest(task, default_sets):
+    """``confusers``: the coin's first distractor takes the target's colour and another shape;
+    a condition the coin spares is exactly the paper's; the target draw comes first, so it mostly
+    stays (not always: a layout with no room for the distractors redraws its target), and always
+    in a training cell."""
+    default = default_sets[(task, "train")]
+    all_in = sample_conditions(task, "train", confusers=1.0)
+    half = sample_conditions(task, "train", confusers=0.5)
+    for spec in all_in:
+        first = next(o for o in spec.objects if o.role is Role.DISTRACTOR)
+        assert first.colour is spec.target.colour and first.shape is not spec.target.shape, spec.condition_id
+    assert sum(c.target == d.target for d, c in zip(default, all_in)) >= 0.9 * len(default)
+    assert all(split_of_cell(task, condition_key(c)) == "train" for c in all_in)
+    same_colour = sum(any(o.colour is s.target.colour for o in s.objects if o.role is Role.DISTRACTOR)
+                      for s in default)
+    assert same_colour < len(default)  # the paper's sampler leaves some scenes without one
+    spared = [d == h for d, h in zip(default, half)]
+    assert 0 < sum(spared) < len(default)
+    assert sample_conditions(task, "train", confusers=0.5) == half  # reproducible
+    redraw = get_condition(task, "train", 2, draw=1, confusers=1.0)
+    first = next(o for o in redraw.objects if o.role is Role.DISTRACTOR)
+    assert first.colour is redraw.target.colour and first.shape is not redraw.target.shape
+
+
+def test_confusers_never_touch_the_test_split_or_packing(default_sets):
+    with pytest.raises(ValueError, match="confusers: only training layouts"):
+        sample_conditions("reaching", "test", n=2, confusers=0.5)
+    for bad in (-0.1, 1.5, "half", True):
+        with pytest.raises(ValueError, match="confusers: must be a number in"):
+            sample_conditions("reaching", "train", n=1, confusers=bad)
+    assert sample_conditions("packing", "train", confusers=1.0) == default_sets[(Task.PACKING, "train")]
+    assert sample_conditions("reaching", "test", confusers=0.0) == default_sets[(Task.REACHING, "test")]
