@@ -2,7 +2,8 @@
 # training layouts all hold a distractor of the target's colour and another shape
 # (`swim-flow demos generate --confusers 1`): the shipped locator's reaching misses are same-colour
 # objects of another shape; in the paper's sampler only about half the layouts have one
-# (docs/policy.md). The config is the shipped one; the lever is the data.
+# (docs/policy.md). The config is the shipped one; the lever is the data. Measured (draws 0-2):
+# reaching 129/150 against the shipped 130, grasping 127/300 against 155: not adopted.
 name: swim_vla_confusers
 horizon: 15
 action_dim: 2
