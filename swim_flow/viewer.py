@@ -177,10 +177,12 @@ def serve(files: list[str | Path], port: int = DEFAULT_PORT, web_viewer_port: in
 
 
 def cmd_view(args: argparse.Namespace) -> int:
-    def on_sigterm(*_):
+    def on_stop(*_):
         raise KeyboardInterrupt
 
-    previous = signal.signal(signal.SIGTERM, on_sigterm)
+    # both installed explicitly: a process started with SIGINT ignored (a launcher or a test
+    # runner that ignores it passes that on) would otherwise never see Ctrl-C
+    previous = {s: signal.signal(s, on_stop) for s in (signal.SIGINT, signal.SIGTERM)}
     viewer = None
     try:
         t0 = time.monotonic()
@@ -202,7 +204,8 @@ def cmd_view(args: argparse.Namespace) -> int:
     finally:
         if viewer is not None:
             viewer.stop()
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def register(subparsers) -> None:

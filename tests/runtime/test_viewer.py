@@ -109,20 +109,29 @@ def _read_url(proc: subprocess.Popen, timeout_s: float = 60.0) -> tuple[str | No
     return None, out
 
 
-def _start_view(rrd, marker: str) -> tuple[subprocess.Popen, str]:
+def _ignore_sigint() -> None:  # in the child before exec: what a parent that ignores Ctrl-C passes on
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _start_view(rrd, marker: str, sigint_ignored: bool = False) -> tuple[subprocess.Popen, str]:
     proc = subprocess.Popen([sys.executable, "-m", "swim_flow.cli", "view", "--no-open", "--port", "0",
                              "--web-viewer-port", "0", str(rrd)], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env={**os.environ, "SWIM_VIEW_TEST": marker})
+                            stderr=subprocess.PIPE, text=True, env={**os.environ, "SWIM_VIEW_TEST": marker},
+                            preexec_fn=_ignore_sigint if sigint_ignored else None)
     url, out = _read_url(proc)
     assert url, (out, proc.poll())
     return proc, url
 
 
-@pytest.mark.parametrize("how", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL], ids=["ctrl-c", "sigterm", "sigkill"])
-def test_cli_prints_the_url_and_stopping_it_stops_the_server(rrd, how):
-    """Ctrl-C and SIGTERM stop the server's process group; a killed CLI takes it along (PDEATHSIG)."""
+@pytest.mark.parametrize("how,sigint_ignored", [(signal.SIGINT, False), (signal.SIGINT, True), (signal.SIGTERM, False),
+                                                (signal.SIGKILL, False)],
+                         ids=["ctrl-c", "ctrl-c-started-with-sigint-ignored", "sigterm", "sigkill"])
+def test_cli_prints_the_url_and_stopping_it_stops_the_server(rrd, how, sigint_ignored):
+    """Ctrl-C and SIGTERM stop the server's process group; a killed CLI takes it along (PDEATHSIG).
+    Ctrl-C works even when the CLI was started with SIGINT ignored (an earlier in-process run in
+    the same test process left it so, and the CLI hung for 30 s)."""
     marker = uuid.uuid4().hex
-    proc, url = _start_view(rrd, marker)
+    proc, url = _start_view(rrd, marker, sigint_ignored)
     try:
         with urllib.request.urlopen(url, timeout=5) as r:
             assert r.status == 200
