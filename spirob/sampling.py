@@ -492,7 +492,8 @@ def get_condition(
     if task is Task.PACKING:
         spec = _sample_packing(rng, split, index, Phrasing(phrasing))
     else:
-        shape = get_condition(task, split, index, seed, phrasing).target.shape if draw else None
+        # the slot's own condition is the one with the same confusers: its target shape is kept
+        shape = get_condition(task, split, index, seed, phrasing, confusers=confusers).target.shape if draw else None
         spec = _sample_object_scene(task, rng, split, Phrasing(phrasing), shape, confuser)
     cid = f"{task.value}-{split}-{index:04d}" + (f".d{draw}" if draw else "")
     return replace(spec, condition_id=cid).validate()
