@@ -375,10 +375,13 @@ def test_driver_faults_within_the_heartbeat_timeout_when_the_device_falls_silent
         time.sleep(0.05)
         rig.device.close()  # the controllers stop talking (power or CAN lost)
         stopped = time.monotonic()
-        last = max(a.last_heartbeat for a in drv.axes)
+        # the axis heard from longest ago goes late first: the fault is timed from its heartbeat
+        # (timing it from the other axis's, up to one heartbeat period later, made this flaky)
+        last = min(a.last_heartbeat for a in drv.axes)
         assert wait_until(lambda: drv.fault is not None, 2.0)
         faulted = drv.fault_at
-        print(f"fault {faulted - stopped:.3f} s after the device stopped, {faulted - last:.3f} s after its last heartbeat")
+        print(f"fault {faulted - stopped:.4f} s after the device stopped, {faulted - last:.4f} s after the "
+              f"oldest last heartbeat")
         assert "heartbeat lost" in drv.fault and "motor (node" in drv.fault
         # 0.5 s after the last heartbeat; the margin is for a loaded machine (typically 5-15 ms)
         assert 0.5 <= faulted - last <= 0.5 + 0.08 and faulted - stopped <= 0.5 + 0.08
