@@ -499,16 +499,21 @@ def get_condition(
     return replace(spec, condition_id=cid).validate()
 
 
-def _confuser_coin(task: Task, split: str, confusers: float, seed: int, index: int, draw: int) -> bool:
-    """Whether condition (index, draw) gets a same-colour distractor (``get_condition``)."""
+def check_confusers(confusers: float, split: str) -> None:
+    """The one check of a ``confusers`` share, for the sampler and for whatever configures it
+    (the demo generator checks before it writes a manifest): a number in [0, 1], and non-zero
+    only for training layouts, so the held-out claim keeps the paper's test split."""
     if isinstance(confusers, bool) or not isinstance(confusers, (int, float)) or not 0.0 <= confusers <= 1.0:
         raise ValueError(f"confusers: must be a number in [0, 1], got {confusers!r}")
-    if confusers == 0.0:
-        return False
-    if split != "train":
+    if confusers and split != "train":
         raise ValueError(f"confusers: only training layouts may be changed (split {split!r}); "
                          "the test split stays the paper's")
-    if task is Task.PACKING:
+
+
+def _confuser_coin(task: Task, split: str, confusers: float, seed: int, index: int, draw: int) -> bool:
+    """Whether condition (index, draw) gets a same-colour distractor (``get_condition``)."""
+    check_confusers(confusers, split)
+    if confusers == 0.0 or task is Task.PACKING:
         return False
     key = [int(seed), list(Task).index(task), SPLITS.index(split), index, draw, CONFUSER_STREAM]
     return bool(np.random.default_rng(key).random() < confusers)

@@ -80,10 +80,9 @@ class GenerateConfig:
             raise ValueError(f"n_per_condition: must be >= 1, got {self.n_per_condition}")
         if self.split not in ("train", "test"):
             raise ValueError(f"split: must be 'train' or 'test', got {self.split!r}")
-        if not 0.0 <= self.confusers <= 1.0:
-            raise ValueError(f"confusers: must be in [0, 1], got {self.confusers}")
-        if self.confusers and self.split != "train":
-            raise ValueError("confusers: only training layouts may be changed; the test split stays the paper's")
+        from spirob.sampling import check_confusers  # the sampler's own check, one place
+
+        check_confusers(self.confusers, self.split)
         return self
 
     def identity(self) -> dict[str, Any]:

@@ -324,8 +324,8 @@ def test_confuser_generation_plans_the_confuser_layouts_and_keeps_old_manifests_
     assert [j.spec for j in jobs] != [j.spec for j in plan_jobs(plain)]
     with pytest.raises(ValueError, match="confusers: only training layouts"):
         GenerateConfig(out=str(tmp_path), split="test", confusers=0.5).validate()
-    with pytest.raises(ValueError, match=r"confusers: must be in \[0, 1\]"):
+    with pytest.raises(ValueError, match=r"confusers: must be a number in \[0, 1\]"):
         GenerateConfig(out=str(tmp_path), confusers=2.0).validate()
     proc = subprocess.run([sys.executable, "-m", "swim_flow.cli", "demos", "generate", "--out", str(tmp_path / "x"),
                            "--confusers", "-1"], capture_output=True, text=True)
-    assert proc.returncode == 2 and "confusers: must be in [0, 1], got -1.0" in proc.stderr
+    assert proc.returncode == 2 and "confusers: must be a number in [0, 1], got -1.0" in proc.stderr
