@@ -6,6 +6,10 @@ the policy node (``request`` -> ``reply``) on rendered frames: K of each H-comma
 executed in simulation and appended to U, until the virtual task is complete or ``max_steps``.
 Then the whole sequence U goes out on ``sequence`` (kind ``command_sequence``) and the node
 finishes. The virtual world judges only its own simulated scene; it never sees the robot.
+
+With ``tries`` > 1 a plan the virtual world judges a failure is made again with other diffusion
+samples (``swim_deploy.virtual_rollout.plan_sequence``); the recording then holds the frames,
+anchors and commands of the plan that is sent, and ``plan`` lists every try's verdict.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ class Params:
     stop_on_success: bool = param(True, "stop at virtual task completion (SWIM); False: always max_steps")
     reply_timeout_s: float = param(30.0, "how long to wait for one policy reply", ge=0.1)
     seed: int = param(0, "seed of the first query")
+    tries: int = param(1, "virtual rollouts until one succeeds virtually (1: the paper's single plan)", ge=1, le=20)
 
 
 SPEC = NodeSpec(
@@ -92,7 +97,7 @@ def run(node, params: Params) -> None:
     from spirob.env import SpiRobEnv
     from spirob.scene import SceneSpec
     from swim_deploy.policy_server import answer_points
-    from swim_deploy.virtual_rollout import virtual_rollout
+    from swim_deploy.virtual_rollout import plan_sequence
 
     spec = None
     waits_for_policy = "policy_ready" in node.stats_in
@@ -108,41 +113,61 @@ def run(node, params: Params) -> None:
         node.logger.info("stopped before a scene and a ready policy were there")
         return
     env = SpiRobEnv(render=True)
-    step = [0]
+    # what each try would record: streamed as it comes with one try; with more, held until the
+    # plan to send is known (tries overlap in simulated time, the recording shows the sent one)
+    held: list[list[tuple]] = []
+    states: list[list[tuple]] = []  # per try: the frames between queries, rendered after U is sent
+
+    def emit(port: str, value, sim_time: float) -> None:
+        if params.tries == 1:
+            node.send_output(port, value, sim_time=sim_time)
+        else:
+            held[-1].append((port, value, sim_time))
+
+    def on_try(k: int, seed: int) -> None:
+        held.append([])
+        states.append([])
+        if k:
+            node.logger.info("virtual try %d of %d failed; trying again with seed %d", k, params.tries, seed)
 
     def on_query(obs, ans) -> None:
-        node.send_output("query_frame", Image(obs.image), sim_time=obs.time)
+        emit("query_frame", Image(obs.image), obs.time)
         h, w = obs.image.shape[:2]  # in pixels of the frame the policy saw, to draw them over it
         for name, points in answer_points(ans.anchors, ans.target, w, h).items():
-            node.send_output(name, points, sim_time=obs.time)
-
-    states = []  # the virtual scene's frames are rendered after U is sent: planning renders only what the policy reads
+            emit(name, points, obs.time)
 
     def on_step(obs, command) -> None:
-        step[0] += 1
-        node.send_output("executed", Array(np.asarray(command), names=["left", "right"], units="N m"),
-                         sim_time=obs.time)
+        emit("executed", Array(np.asarray(command), names=["left", "right"], units="N m"), obs.time)
         if obs.image is not None:
-            node.send_output("frame", Image(obs.image), sim_time=obs.time)
+            emit("frame", Image(obs.image), obs.time)
         else:
-            states.append((obs.time, env.snapshot()))
+            states[-1].append((obs.time, env.snapshot()))
 
     obs0 = env.reset(spec)
     node.send_output("frame", Image(obs0.image), sim_time=0.0)
     t0 = time.perf_counter()
-    res = virtual_rollout(RemotePolicy(node, params.reply_timeout_s), spec, env, params.execute, params.max_steps,
-                          params.stop_on_success, params.seed, on_step=on_step, on_query=on_query)
+    plan = plan_sequence(RemotePolicy(node, params.reply_timeout_s), spec, env, params.execute, params.max_steps,
+                         params.tries, params.stop_on_success, params.seed, on_try=on_try, on_step=on_step,
+                         on_query=on_query)
     plan_s = time.perf_counter() - t0
+    res = plan.result
     U = np.asarray(res.commands, dtype=np.float32)
     node.send_output("sequence", Array(U, names=["left", "right"], units="N m", kind="command_sequence"))
-    node.send_output("plan", Record({"steps": int(len(U)), "queries": res.queries, "planning_s": plan_s,
-                                     "policy_s": res.policy_seconds, "execution_s": len(U) * 0.1,
+    node.send_output("plan", Record({"steps": int(len(U)), "queries": plan.queries, "planning_s": plan_s,
+                                     "policy_s": plan.policy_seconds, "execution_s": len(U) * 0.1,
                                      "virtual_success": bool(res.success), "virtual_reason": res.result.reason,
+                                     "tries": len(plan.tries), "sent_try": plan.chosen,
+                                     "try_reasons": [t.result.reason for t in plan.tries],
                                      "condition_id": spec.condition_id, "instruction": spec.instruction},
                                     schema="swim_plan"))
-    node.logger.info("planned U: %d commands (%.1f s to execute) in %.2f s with %d queries; virtual verdict: %s",
-                     len(U), len(U) * 0.1, plan_s, res.queries, "success" if res.success else res.result.reason)
-    for sim_time, snap in states:  # while the robot plays U: the frames between queries, for the recording
+    node.logger.info("planned U: %d commands (%.1f s to execute) in %.2f s with %d queries over %d tr%s "
+                     "(sent: try %d); virtual verdict: %s", len(U), len(U) * 0.1, plan_s, plan.queries,
+                     len(plan.tries), "y" if len(plan.tries) == 1 else "ies", plan.chosen,
+                     "success" if res.success else res.result.reason)
+    if params.tries > 1:
+        for port, value, sim_time in held[plan.chosen]:
+            node.send_output(port, value, sim_time=sim_time)
+    for sim_time, snap in states[plan.chosen]:  # while the robot plays U: the frames between queries
         if node.stop_requested:
             break
         env.restore(snap)

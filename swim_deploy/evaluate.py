@@ -1,6 +1,8 @@
 """Success rates of a policy on held-out conditions, by SWIM virtual rollout in simulation.
 
-One rollout per condition (as in the paper's Table III). Writes ``results.jsonl`` (one line per
+One rollout per condition (as in the paper's Table III); with ``tries`` > 1, SWIM's re-planning
+(``plan_sequence``): here the planning world is the judging world, so that figure is pass@N, the
+most re-planning can give (on the twin the referee judges on its own: ``swim-flow trials``). Writes ``results.jsonl`` (one line per
 condition, with its command sequence U), ``summary.md`` (the success-rate table) and ``outcomes.png`` (target / initial-tip
 positions coloured by outcome, the paper's Fig. 4 layout) to ``out_dir``.
 """
@@ -19,7 +21,7 @@ from tqdm import tqdm
 from spirob.scene import DEFAULT_WORKSPACE, SceneSpec, Task
 from spirob.sampling import sample_conditions
 
-from .virtual_rollout import EXECUTE_STEPS, MAX_STEPS, virtual_rollout
+from .virtual_rollout import EXECUTE_STEPS, MAX_STEPS, plan_sequence
 
 
 def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -55,12 +57,16 @@ def evaluate_policy(
     seed: int = 0,
     progress: bool = True,
     phrasing: str = "train",
+    tries: int = 1,
 ) -> dict[str, TaskScore]:
     """Roll the policy out on ``conditions`` (default: all) conditions per task; return scores.
 
     ``phrasing="heldout"`` words the instructions with templates never seen in training, which
-    measures generalisation to unseen wording on the same scenes.
+    measures generalisation to unseen wording on the same scenes. ``tries``: virtual rollouts
+    per condition until one succeeds (module docstring).
     """
+    if tries < 1:
+        raise ValueError(f"tries must be >= 1, got {tries}")
     from spirob.env import SpiRobEnv
     from swim_vla.policy import Policy
 
@@ -79,13 +85,15 @@ def evaluate_policy(
             ok = 0
             for done, spec in enumerate(task_specs, start=1):
                 t0 = time.perf_counter()
-                res = virtual_rollout(policy, spec, env, execute_steps, max_steps, seed=seed)
+                plan = plan_sequence(policy, spec, env, execute_steps, max_steps, tries=tries, seed=seed)
+                res = plan.result
                 ok += res.success
                 row = {
                     "condition_id": spec.condition_id, "task": task, "instruction": spec.instruction,
                     "success": res.success, "reason": res.result.reason, "metrics": res.result.metrics,
                     "steps": int(len(res.commands)), "queries": res.queries,
                     "policy_ms_per_query": 1000 * res.policy_seconds / max(res.queries, 1),
+                    "tries": [bool(t.success) for t in plan.tries], "queries_all_tries": plan.queries,
                     "seconds": time.perf_counter() - t0, "marker_xy": _marker(spec, env),
                     "commands": res.commands.tolist(),  # U (float32 values, exact), ready to replay
                 }
@@ -97,7 +105,7 @@ def evaluate_policy(
             scores[task] = TaskScore(task, ok, len(task_specs))
     bar.close()
     env.close()
-    (out / "summary.md").write_text(summary_table(scores, policy_dir, f"{split} ({phrasing} phrasings)")
+    (out / "summary.md").write_text(summary_table(scores, policy_dir, f"{split} ({phrasing} phrasings)", tries)
                                     + "\n" + template_table(rows))
     plot_outcomes(rows, out / "outcomes.png")
     return scores
@@ -111,8 +119,11 @@ def _marker(spec: SceneSpec, env) -> list[float]:
     return [float(v) for v in env.body_state().tip]
 
 
-def summary_table(scores: dict[str, TaskScore], policy_dir: str | Path, split: str) -> str:
-    lines = [f"# Success rates of `{policy_dir}` on {split} conditions (virtual rollout, 1 per condition)", "",
+def summary_table(scores: dict[str, TaskScore], policy_dir: str | Path, split: str, tries: int = 1) -> str:
+    how = ("virtual rollout, 1 per condition" if tries == 1 else
+           f"up to {tries} virtual rollouts per condition, the first success counts: pass@{tries}, the "
+           "planning world being the judging world here")
+    lines = [f"# Success rates of `{policy_dir}` on {split} conditions ({how})", "",
              "| task | successes | trials | success rate |", "|---|---|---|---|"]
     for s in scores.values():
         lines.append(f"| {s.task} | {s.successes} | {s.trials} | {100 * s.rate:.0f}% |")

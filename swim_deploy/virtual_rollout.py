@@ -4,6 +4,9 @@ The policy sees the rendered virtual scene, the instruction and the simulated te
 predicts H commands, the first K are executed in MuJoCo, and the executed commands are appended
 to U. The loop ends at task completion (the virtual world can judge it; the physical robot
 cannot) or after ``max_steps`` commands. Nothing here touches the physical robot.
+
+``plan_sequence`` adds what only a virtual world allows: a plan that fails there can be tried
+again, with other diffusion samples, before anything moves (``tries``; 1 = the paper's SWIM).
 """
 
 from __future__ import annotations
@@ -22,6 +25,9 @@ from spirob.success import SuccessResult, evaluate
 EXECUTE_STEPS = 8
 #: Longest sequence built; the experts' longest demonstrations are well under this (10 s).
 MAX_STEPS = 100
+#: Try k of a plan seeds its queries from ``seed + k * TRY_SEED_STRIDE``: a try queries at most
+#: max_steps times, so below 10 000 steps tries share no diffusion sample; try 0 is the single-try plan.
+TRY_SEED_STRIDE = 10_000
 
 
 class ChunkPolicy(Protocol):
@@ -117,3 +123,63 @@ def _rollout(policy: ChunkPolicy, spec: SceneSpec, env: SpiRobEnv, execute_steps
         policy_seconds=policy_s,
         anchors=anchors,
     )
+
+
+@dataclass
+class PlanResult:
+    """The sequence to send and the tries that led to it."""
+
+    tries: list[RolloutResult]  # every try made, in order (the last is the chosen one or a failure)
+    chosen: int  # index into ``tries`` of the plan whose U is sent
+
+    @property
+    def result(self) -> RolloutResult:
+        return self.tries[self.chosen]
+
+    @property
+    def success(self) -> bool:
+        return self.result.success
+
+    @property
+    def queries(self) -> int:
+        """Policy queries over all tries."""
+        return sum(t.queries for t in self.tries)
+
+    @property
+    def policy_seconds(self) -> float:
+        return sum(t.policy_seconds for t in self.tries)
+
+
+def plan_sequence(
+    policy: ChunkPolicy,
+    spec: SceneSpec,
+    env: SpiRobEnv | None = None,
+    execute_steps: int = EXECUTE_STEPS,
+    max_steps: int = MAX_STEPS,
+    tries: int = 1,
+    stop_on_success: bool = True,
+    seed: int = 0,
+    on_try: Callable[[int, int], None] | None = None,
+    **callbacks,
+) -> PlanResult:
+    """SWIM's plan with up to ``tries`` virtual rollouts: the first whose virtual verdict is a
+    success is sent; if none is, the first try's U is (exactly the single-try plan, so more tries
+    never send a plan the single try would not have, unless it passed virtually).
+
+    Only the virtual world judges here; on a robot its verdict is a prediction, which is what
+    ``swim-flow trials`` measures against the referee. ``on_try(k, seed)`` is called before try k;
+    ``callbacks`` (``on_step``, ``on_query``, ``render_between_queries``) go to every try.
+    """
+    if tries < 1:
+        raise ValueError(f"tries must be >= 1, got {tries}")
+    env = env if env is not None else SpiRobEnv(render=True)
+    made: list[RolloutResult] = []
+    for k in range(tries):
+        try_seed = seed + k * TRY_SEED_STRIDE
+        if on_try is not None:
+            on_try(k, try_seed)
+        made.append(virtual_rollout(policy, spec, env, execute_steps, max_steps, stop_on_success, try_seed,
+                                    **callbacks))
+        if made[-1].success:
+            return PlanResult(made, k)
+    return PlanResult(made, 0)

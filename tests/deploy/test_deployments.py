@@ -103,8 +103,9 @@ def _idle(rig) -> bool:
 
 @pytest.mark.slow
 @pytest.mark.ci
-def test_swim_plans_virtually_then_plays_the_whole_sequence_open_loop(rig, checkpoint, tmp_path):
-    run = Run(_flow(tmp_path, "swim", rig, checkpoint, virtual_world={"max_steps": 16}), tmp_path)
+@pytest.mark.parametrize("tries", [1, 2])
+def test_swim_plans_virtually_then_plays_the_whole_sequence_open_loop(rig, checkpoint, tmp_path, tries):
+    run = Run(_flow(tmp_path, "swim", rig, checkpoint, virtual_world={"max_steps": 16, "tries": tries}), tmp_path)
     rc = run.wait()
     assert rc == 0, run.text
     counts = topic_counts(run.rrd)
@@ -117,8 +118,13 @@ def test_swim_plans_virtually_then_plays_the_whole_sequence_open_loop(rig, check
     # open loop: the motors sent exactly U, in order, once each (then held its last command)
     first = next(i for i, v in enumerate(sent) if np.allclose(v, U[0], atol=1e-6))
     assert np.allclose(sent[first:first + 16], U, atol=1e-6)
-    assert counts.get("policy/chunk", 0) == 0 and counts["policy/reply"] == counts["virtual_world/request"] == 2
-    assert counts["virtual_world/anchors"] == 2  # VSP anchors over the queried frames
+    plan = json.loads(rows(run.rrd, "virtual_world/plan", "TextDocument:text")[0][1][0])
+    # a 1.6 s sequence never grasps virtually: every try is made, and the first one's U is sent
+    assert not plan["virtual_success"] and plan["tries"] == len(plan["try_reasons"]) == tries
+    assert plan["sent_try"] == 0 and plan["queries"] == 2 * tries
+    assert counts.get("policy/chunk", 0) == 0 and counts["policy/reply"] == counts["virtual_world/request"] == 2 * tries
+    # the recording holds the sent try only: its VSP anchors over its queried frames, its steps
+    assert counts["virtual_world/anchors"] == 2
     # each anchor set shares its sim time with the frame it was predicted from; every step has a frame
     anchor_t = [t for t, _ in rows(run.rrd, "virtual_world/anchors", "Points2D:positions", timeline="sim_time")]
     query_t = [t for t, _ in rows(run.rrd, "virtual_world/query_frame", "EncodedImage:media_type",
@@ -126,7 +132,6 @@ def test_swim_plans_virtually_then_plays_the_whole_sequence_open_loop(rig, check
     target_t = [t for t, _ in rows(run.rrd, "virtual_world/target", "Points2D:positions", timeline="sim_time")]
     assert anchor_t == query_t == target_t == [0, 800_000_000]  # and where each query located the target
     assert counts["virtual_world/frame"] == 16 + 1
-    plan = json.loads(rows(run.rrd, "virtual_world/plan", "TextDocument:text")[0][1][0])
     assert plan["steps"] == 16 and plan["planning_s"] > 0
     assert _idle(rig)
 

@@ -72,3 +72,26 @@ def test_eval_cli_rejects_a_missing_checkpoint(tmp_path):
     r = subprocess.run([sys.executable, "-m", "swim_flow.cli", "eval", "--policy", str(tmp_path / "nope"),
                         "--out", str(tmp_path / "o")], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "no such checkpoint directory" in r.stderr
+
+
+def test_eval_with_tries_replans_a_failed_rollout_and_says_pass_at_n(tiny_policy, tmp_path):
+    from swim_deploy.evaluate import evaluate_policy
+
+    single = evaluate_policy(tiny_policy, tmp_path / "one", ["packing"], conditions=2, max_steps=8, progress=False)
+    scores = evaluate_policy(tiny_policy, tmp_path / "three", ["packing"], conditions=2, max_steps=8,
+                             progress=False, tries=3)
+    one = [json.loads(line) for line in (tmp_path / "one" / "results.jsonl").read_text().splitlines()]
+    rows = [json.loads(line) for line in (tmp_path / "three" / "results.jsonl").read_text().splitlines()]
+    for a, b in zip(one, rows):
+        assert b["tries"][0] == a["success"]  # try 0 is the single-try rollout
+        # a failed try is made again, up to 3; the first success ends it and is what the row reports
+        assert b["tries"] == [False] * (len(b["tries"]) - 1) + [b["tries"][-1]] and len(b["tries"]) <= 3
+        assert len(b["tries"]) == 3 or b["tries"][-1]
+        assert b["success"] == any(b["tries"]) and b["queries_all_tries"] == len(b["tries"]) * 1
+        if not b["success"]:
+            assert b["commands"] == a["commands"]  # none succeeded: the single-try plan
+    assert scores["packing"].successes >= single["packing"].successes
+    assert "up to 3 virtual rollouts" in (tmp_path / "three" / "summary.md").read_text()
+    assert "1 per condition" in (tmp_path / "one" / "summary.md").read_text()
+    with pytest.raises(ValueError, match="tries must be >= 1"):
+        evaluate_policy(tiny_policy, tmp_path / "none", ["packing"], conditions=1, tries=0, progress=False)

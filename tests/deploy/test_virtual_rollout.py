@@ -10,7 +10,7 @@ from spirob.env import SpiRobEnv
 from spirob.sampling import sample_conditions
 from spirob.scene import Task
 from spirob.success import evaluate
-from swim_deploy.virtual_rollout import virtual_rollout
+from swim_deploy.virtual_rollout import TRY_SEED_STRIDE, plan_sequence, virtual_rollout
 
 
 class RampPolicy:
@@ -86,3 +86,45 @@ def test_rendering_only_the_queried_frames_changes_nothing_but_the_cost(env):
         np.testing.assert_array_equal(a, b)  # the policy saw the very same frames
     assert all(seen[True]) and sum(seen[False]) == 4  # 30 steps: only the last of each chunk is rendered
     assert env.render_enabled  # the env is left as it was
+
+
+class SeededPolicy(RampPolicy):
+    """Packs left only from the seeds of try ``good`` on (other tries ramp the wrong side)."""
+
+    def __init__(self, good: int):
+        super().__init__(side=0, peak=0.12)
+        self.good, self.seeds = good, []
+
+    def predict(self, image, instruction, tendon_lengths, seed=None):
+        self.seeds.append(seed)
+        self.side = 0 if seed >= self.good * TRY_SEED_STRIDE else 1
+        return super().predict(image, instruction, tendon_lengths, seed)
+
+
+def test_replanning_sends_the_first_try_that_succeeds_virtually(env):
+    spec = next(s for s in sample_conditions(Task.PACKING, "test", n=6) if s.direction.value == "left")
+    policy = SeededPolicy(good=2)
+    started = []
+    plan = plan_sequence(policy, spec, env, execute_steps=8, max_steps=40, tries=4, seed=5,
+                         on_try=lambda k, seed: started.append((k, seed)))
+    assert started == [(0, 5), (1, 5 + TRY_SEED_STRIDE), (2, 5 + 2 * TRY_SEED_STRIDE)]  # stops at the success
+    assert [t.success for t in plan.tries] == [False, False, True] and plan.chosen == 2 and plan.success
+    assert plan.queries == sum(t.queries for t in plan.tries) == 5 + 5 + plan.result.queries
+    # each try queries from its own seed on, and the sent U is the successful try's
+    assert policy.seeds[:5] == [5, 6, 7, 8, 9] and policy.seeds[10] == 5 + 2 * TRY_SEED_STRIDE
+    assert np.all(plan.result.commands[:, 1] == 0) and plan.result.commands[:, 0].max() > 0
+    plant = SpiRobEnv(render=False)
+    plant.reset(spec)
+    for c in plan.result.commands:
+        plant.step(c)
+    assert evaluate(spec, plant.body_state()).success
+
+
+def test_when_no_try_succeeds_the_single_try_plan_is_sent(env):
+    spec = next(s for s in sample_conditions(Task.PACKING, "test", n=6) if s.direction.value == "left")
+    plan = plan_sequence(SeededPolicy(good=9), spec, env, execute_steps=8, max_steps=24, tries=3)
+    single = virtual_rollout(SeededPolicy(good=9), spec, env, execute_steps=8, max_steps=24)
+    assert len(plan.tries) == 3 and plan.chosen == 0 and not plan.success
+    np.testing.assert_array_equal(plan.result.commands, single.commands)
+    with pytest.raises(ValueError, match="tries must be >= 1"):
+        plan_sequence(SeededPolicy(good=0), spec, env, tries=0)
