@@ -61,7 +61,7 @@ def run(node, params: Params) -> None:
 
     import numpy as np
 
-    from swim_deploy.policy_server import PolicyServer, answer_points
+    from swim_deploy.policy_server import PolicyServer, TendonHistory, answer_points
 
     prepare = None
     if params.calibration:
@@ -84,6 +84,7 @@ def run(node, params: Params) -> None:
                                           names=["compute", "extra", "total", "image_age"], units="ms"))
 
     image = tendons = None
+    history = TendonHistory()  # for checkpoints that read the tendons' change over the last step
     image_stamp = None
     live_queries = 0
     pending = params.autostart
@@ -95,8 +96,9 @@ def run(node, params: Params) -> None:
         if event.id == "request":
             req = event.value.data
             try:
+                prev = req.get("previous_tendons")
                 ans = server.query(np.asarray(req["image"]), req.get("instruction") or params.instruction,
-                                   np.asarray(req["tendons"]))
+                                   np.asarray(req["tendons"]), None if prev is None else np.asarray(prev))
             except (KeyError, ValueError) as exc:  # a bad request is the requester's bug: say which
                 node.logger.error("bad request %s: %s", req.get("id"), exc)
                 node.send_output("reply", Record({"id": req.get("id"), "error": str(exc)}, schema="policy_reply"))
@@ -110,11 +112,12 @@ def run(node, params: Params) -> None:
             image, image_stamp = event.value.data, event.header.stamp_ns
         elif event.id == "tendons":
             tendons = event.value.data
+            history.add(event.header.stamp_ns, tendons)
         elif event.id == "trigger":
             pending = True
         if pending and image is not None and tendons is not None:
             pending = False
-            ans = server.query(image, params.instruction, tendons)
+            ans = server.query(image, params.instruction, tendons, history.previous())
             live_queries += 1
             node.send_output("chunk", Array(ans.commands, names=["left", "right"], units="N m", kind="command_chunk"))
             publish(ans, image_stamp)

@@ -7,6 +7,7 @@ episode:
     image        uint8   (256, 256, 3)  RGB frame observed before the step's command
     instruction  str
     tendons      float32 (2,)           tendon lengths at that frame
+    prev_tendons float32 (2,)           tendon lengths one step earlier (= tendons at step 0)
     anchors      float32 (4, 2)         body anchors in normalised image coords of that frame
     actions      float32 (H, 2)         commands t .. t+H-1; past the episode end the last
                                         command is repeated
@@ -156,12 +157,17 @@ class DemoDataset:
             "image": self.frame(ep, t),
             "instruction": e["instruction"],
             "tendons": self._tendons[ep][t].copy(),
+            "prev_tendons": self._tendons[ep][max(t - 1, 0)].copy(),  # at rest before the first step
             "anchors": self._anchors[ep][t].copy(),
             "actions": actions,
             "action_mask": mask,
             "target_uv": self._targets[ep].copy(),
             "task": e["task"],
         }
+
+    def tendon_series(self) -> list[np.ndarray]:
+        """Every episode's tendon lengths, (T, 2) each (the tendon-change normaliser reads them)."""
+        return list(self._tendons)
 
     def episode_arrays(self, ep: int) -> dict[str, np.ndarray]:
         """All arrays of one episode (for plots and checks), backbone included."""

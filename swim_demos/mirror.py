@@ -63,6 +63,8 @@ def mirror_sample(item: dict[str, Any]) -> dict[str, Any]:
     out = dict(item)
     out["image"] = np.ascontiguousarray(item["image"][:, ::-1])
     out["tendons"] = item["tendons"][::-1].copy()
+    if "prev_tendons" in item:
+        out["prev_tendons"] = item["prev_tendons"][::-1].copy()
     out["actions"] = item["actions"][:, ::-1].copy()
     anchors = item["anchors"].copy()
     anchors[:, 0] = 1.0 - anchors[:, 0]
@@ -116,6 +118,11 @@ class MirroredDemos:
 
     def __len__(self) -> int:
         return len(self.base) + int(self._starts[-1])
+
+    def tendon_series(self) -> list[np.ndarray]:
+        """The base episodes' and the kept mirrors' tendon lengths (columns swapped)."""
+        base = self.base.tendon_series()
+        return base + [base[ep][:, ::-1] for ep in self.kept]
 
     def sample_steps(self) -> np.ndarray:
         """Per flat sample index (originals first, then mirrors), its step within its episode."""

@@ -72,14 +72,17 @@ class PolicyServer:
         self.queries = 0
         self.shape = tuple(self.policy.cfg.image_shape)
 
-    def query(self, image: np.ndarray, instruction: str, tendon_lengths: np.ndarray) -> Answer:
-        """Answer one query; raises ``swim_vla.policy.PolicyInputError`` naming a bad input."""
+    def query(self, image: np.ndarray, instruction: str, tendon_lengths: np.ndarray,
+              previous_tendon_lengths: np.ndarray | None = None) -> Answer:
+        """Answer one query; raises ``swim_vla.policy.PolicyInputError`` naming a bad input.
+        ``previous_tendon_lengths``: one 0.1 s step earlier (read by tendon_velocity checkpoints)."""
         t0 = time.perf_counter()
         view = image
         if self.prepare is not None and tuple(image.shape) != self.shape:
             view = self.prepare(image)
+        prev = None if previous_tendon_lengths is None else np.asarray(previous_tendon_lengths, dtype=np.float32)
         out = self.policy.predict(view, instruction, np.asarray(tendon_lengths, dtype=np.float32),
-                                  seed=self.seed + self.queries)
+                                  seed=self.seed + self.queries, previous_tendon_lengths=prev)
         self.queries += 1
         compute = (time.perf_counter() - t0) * 1000
         t1 = time.perf_counter()
@@ -88,3 +91,33 @@ class PolicyServer:
         extra = (time.perf_counter() - t1) * 1000
         return Answer(np.asarray(out.commands, np.float32), None if out.anchors is None else np.asarray(out.anchors),
                       view, compute, extra, None if out.target is None else np.asarray(out.target))
+
+
+#: The policy's control step: ``previous_tendon_lengths`` means the lengths this long before.
+CONTROL_STEP_S = 0.1
+
+
+class TendonHistory:
+    """The live tendon readings a query needs: the newest, and the lengths one control step
+    before it, interpolated from the two newest readings so that any reading rate works (the
+    motors publish at their tick; a real rig's encoders may differ)."""
+
+    def __init__(self) -> None:
+        self._readings: list[tuple[int, np.ndarray]] = []  # (stamp_ns, lengths), newest last
+
+    def add(self, stamp_ns: int, lengths) -> None:
+        self._readings = (self._readings + [(int(stamp_ns), np.asarray(lengths, np.float64))])[-2:]
+
+    @property
+    def newest(self) -> np.ndarray | None:
+        return self._readings[-1][1] if self._readings else None
+
+    def previous(self) -> np.ndarray | None:
+        """Lengths one control step before the newest (None until two readings are in)."""
+        if len(self._readings) < 2:
+            return None
+        (t0, a), (t1, b) = self._readings
+        dt = (t1 - t0) / 1e9
+        if dt <= 0:
+            return None
+        return b - (b - a) * (CONTROL_STEP_S / dt)

@@ -33,8 +33,9 @@ TRY_SEED_STRIDE = 10_000
 class ChunkPolicy(Protocol):
     """What the rollout needs from a policy (``swim_vla.Policy`` satisfies it)."""
 
-    def predict(self, image: np.ndarray, instruction: str, tendon_lengths: np.ndarray, seed: int | None = None):
-        ...
+    def predict(self, image: np.ndarray, instruction: str, tendon_lengths: np.ndarray, seed: int | None = None,
+                previous_tendon_lengths: np.ndarray | None = None):
+        """``previous_tendon_lengths``: one 0.1 s step before ``tendon_lengths`` (None at rest)."""
 
 
 @dataclass
@@ -87,12 +88,14 @@ def _rollout(policy: ChunkPolicy, spec: SceneSpec, env: SpiRobEnv, execute_steps
              stop_on_success: bool, seed: int, on_step, on_query, render_between_queries: bool,
              renders: bool) -> RolloutResult:
     obs = env.reset(spec)
+    previous = None  # the tendon lengths one step before the observation (at rest: none)
     executed: list[np.ndarray] = []
     anchors: list[np.ndarray] = []
     queries, policy_s, done_at = 0, 0.0, None
     while len(executed) < max_steps:
         t0 = time.perf_counter()
-        out = policy.predict(obs.image, spec.instruction, obs.tendon_lengths, seed=seed + queries)
+        out = policy.predict(obs.image, spec.instruction, obs.tendon_lengths, seed=seed + queries,
+                             previous_tendon_lengths=previous)
         policy_s += time.perf_counter() - t0
         queries += 1
         if getattr(out, "anchors", None) is not None:
@@ -106,6 +109,7 @@ def _rollout(policy: ChunkPolicy, spec: SceneSpec, env: SpiRobEnv, execute_steps
         for i, command in enumerate(todo):
             command = np.clip(command, env.command_low, env.command_high)
             env.render_enabled = renders and (render_between_queries or i == len(todo) - 1)
+            previous = np.array(obs.tendon_lengths)
             obs = env.step(command)
             executed.append(command.astype(np.float32))
             if on_step is not None:

@@ -172,6 +172,10 @@ def load_model(ckpt_dir: str | Path, kinds: tuple[str, ...] = KINDS):
         raise CheckpointError(f"{ckpt_dir}: unexpected tensors for this config, e.g. {extra[:3]}")
     model.load_state_dict(tensors, strict=True)
     normalizers = {k: Normalizer.from_dict(k, v) for k, v in meta["stats"].items()}
+    needed = ("commands", "tendons") + (("tendon_deltas",) if cfg.tendon_velocity else ())
+    missing = [k for k in needed if k not in normalizers]
+    if missing:
+        raise CheckpointError(f"{ckpt_dir}: meta stats lack {missing} (this config needs {list(needed)})")
     return model, normalizers, meta
 
 

@@ -190,6 +190,10 @@ class SwimVLAConfig:
     horizon: int = 15
     action_dim: int = 2
     proprio_dim: int = 2
+    # Also feed the tendon lengths' change over the last 0.1 s step (the proprio token reads
+    # [lengths, change]). Why: lengths alone alias a body swinging back through straight with one
+    # at rest, and grasps fail by restarting their wind-up at re-queries (docs/policy.md, "K").
+    tendon_velocity: bool = False
     image_shape: tuple[int, int, int] = (256, 256, 3)
     vision: VisionConfig = field(default_factory=VisionConfig)
     text: TextConfig = field(default_factory=TextConfig)
@@ -214,6 +218,11 @@ class SwimVLAConfig:
             (False, True): "SWIM-VLA w/o diffusion",
             (False, False): "OpenVLA-OFT",
         }[(diff, vsp)]
+
+    @property
+    def proprio_input_dim(self) -> int:
+        """Width of the proprio token's input: the lengths, and their change with tendon_velocity."""
+        return self.proprio_dim * (2 if self.tendon_velocity else 1)
 
     @property
     def use_vsp(self) -> bool:

@@ -172,7 +172,7 @@ class SwimVLAModel(nn.Module):
             self.text_proj = nn.Linear(cfg.text.embed_dim, d)
         else:
             self.text_proj = nn.Sequential(nn.LayerNorm(MINILM_DIM), nn.Linear(MINILM_DIM, d))
-        self.proprio_proj = nn.Sequential(nn.Linear(cfg.proprio_dim, d), nn.GELU(), nn.Linear(d, d))
+        self.proprio_proj = nn.Sequential(nn.Linear(cfg.proprio_input_dim, d), nn.GELU(), nn.Linear(d, d))
         self.action_queries = nn.Parameter(torch.randn(cfg.horizon, d) * 0.02)
         self.modality = nn.Parameter(torch.zeros(4, d))  # image / text / proprio / query type embeddings
         if cfg.head.kind == "diffusion":

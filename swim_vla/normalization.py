@@ -75,3 +75,32 @@ class Normalizer:
 def normalizers_from_stats(stats: Mapping[str, Any]) -> dict[str, Normalizer]:
     """Command and tendon normalisers from a dataset's ``.stats``."""
     return {k: Normalizer.from_stats(k, stats) for k in ("commands", "tendons")}
+
+
+#: Quantile of |change| that bounds the tendon-change normaliser (both columns share it, so the
+#: bounds are mirror-symmetric and a mirrored dataset needs no other).
+DELTA_QUANTILE = 0.99
+
+
+def delta_normalizer(tendon_series: Any) -> Normalizer:
+    """Normaliser of the per-step change of the tendon lengths (``tendon_velocity`` checkpoints),
+    from every episode's tendon-length series: symmetric bounds +-q99 |change|."""
+    deltas = [np.abs(np.diff(np.asarray(t, np.float64), axis=0)).reshape(-1) for t in tendon_series if len(t) > 1]
+    if not deltas:
+        raise ValueError("no episode with two steps or more: the tendon change cannot be normalised")
+    b = float(np.quantile(np.concatenate(deltas), DELTA_QUANTILE))
+    dim = int(np.asarray(tendon_series[0]).shape[-1])
+    return Normalizer("tendon_deltas", [-b] * dim, [b] * dim)
+
+
+def proprio_input(norms: Mapping[str, Normalizer], tendons: Any, previous: Any = None,
+                  velocity: bool = False) -> torch.Tensor:
+    """What the proprio token reads: normalised lengths and, with ``velocity``, their normalised
+    change since ``previous`` (the lengths one step earlier; None: at rest). Training and the
+    Policy both build it here."""
+    t = torch.as_tensor(tendons, dtype=torch.float32)
+    x = norms["tendons"].normalize(t)
+    if not velocity:
+        return x
+    p = t if previous is None else torch.as_tensor(previous, dtype=torch.float32)
+    return torch.cat([x, norms["tendon_deltas"].normalize(t - p)], dim=-1)

@@ -15,6 +15,7 @@ import torch
 
 from .checkpoint import KINDS, load_model
 from .modeling_swim_vla import InstructionError
+from .normalization import proprio_input
 
 
 class PolicyInputError(ValueError):
@@ -91,30 +92,45 @@ class Policy:
                 self.model.text.ids(s)
             except InstructionError as e:
                 raise PolicyInputError(f"instruction[{i}]: {e}" if batched else f"instruction: {e}") from None
+        ten = self._tendon_array(tendons, "tendon_lengths", B, batched)
+        return image, instr, ten, batched
+
+    def _tendon_array(self, tendons: Any, name: str, B: int, batched: bool) -> np.ndarray:
         ten = np.asarray(tendons, dtype=np.float32)
         want = (B, self.cfg.proprio_dim) if batched else (self.cfg.proprio_dim,)
         if ten.shape != want:
-            raise PolicyInputError(f"tendon_lengths shape must be {want}, got {ten.shape}")
+            raise PolicyInputError(f"{name} shape must be {want}, got {ten.shape}")
         if not np.isfinite(ten).all():
-            raise PolicyInputError(f"tendon_lengths contain NaN/Inf: {ten.tolist()}")
-        return image, instr, ten.reshape(B, -1), batched
+            raise PolicyInputError(f"{name} contain NaN/Inf: {ten.tolist()}")
+        return ten.reshape(B, -1)
 
-    def _tensors(self, image: np.ndarray, ten: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
-        """Checked inputs -> (uint8 image tensor, normalised tendons) on the policy's device."""
+    def _tensors(self, image: np.ndarray, ten: np.ndarray, previous: Optional[np.ndarray] = None
+                 ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Checked inputs -> (uint8 image tensor, the proprio token's input) on the policy's device."""
         img_t = torch.from_numpy(np.require(image, requirements=["C", "W"])).to(self.device)
-        ten_n = self.normalizers["tendons"].normalize(torch.from_numpy(np.array(ten))).to(self.device)
+        ten_n = proprio_input(self.normalizers, np.array(ten), previous, self.cfg.tendon_velocity).to(self.device)
         return img_t, ten_n
+
+    @property
+    def reads_tendon_change(self) -> bool:
+        """Whether the checkpoint reads the tendons' change over the last step (``previous_tendon_lengths``)."""
+        return bool(self.cfg.tendon_velocity)
 
     # ------------------------------------------------------------------ predict
     @torch.no_grad()
     def predict(self, image: Any, instruction: str | Sequence[str], tendon_lengths: Any, seed: Optional[int] = None,
-                return_anchors: bool = True) -> PolicyOutput:
+                return_anchors: bool = True, previous_tendon_lengths: Any = None) -> PolicyOutput:
         """Predict an H-step command chunk (with ``return_anchors``, also the VSP anchors and the
         located target where the checkpoint has them). ``seed=None`` uses the policy's default seed, so a
-        query is reproducible; pass different seeds to draw different diffusion samples."""
+        query is reproducible; pass different seeds to draw different diffusion samples.
+        ``previous_tendon_lengths``: the lengths one 0.1 s step before ``tendon_lengths``, read by
+        ``tendon_velocity`` checkpoints (None: the body is at rest); others ignore it."""
         image, instr, ten, batched = self._check(image, instruction, tendon_lengths)
+        prev = None
+        if previous_tendon_lengths is not None:
+            prev = self._tendon_array(previous_tendon_lengths, "previous_tendon_lengths", image.shape[0], batched)
         g = torch.Generator().manual_seed(self.default_seed if seed is None else int(seed))
-        img_t, ten_n = self._tensors(image, ten)
+        img_t, ten_n = self._tensors(image, ten, prev)
         a_n, anchors, target = self.model.predict_normalized(img_t, instr, ten_n, g, with_anchors=return_anchors)
         cmds = self.normalizers["commands"].unnormalize(a_n.cpu()).numpy().astype(np.float32)
         if not np.isfinite(cmds).all():

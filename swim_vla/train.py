@@ -27,7 +27,7 @@ from .augment import random_shift
 from .checkpoint import load_ema, load_model, load_optimizer, read_checkpoint, save_checkpoint
 from .configuration_swim_vla import ConfigError, SwimVLAConfig
 from .modeling_swim_vla import SwimVLAModel
-from .normalization import normalizers_from_stats
+from .normalization import delta_normalizer, normalizers_from_stats, proprio_input
 
 CKPT_DIR = "checkpoints"
 METRICS = "metrics.csv"
@@ -49,6 +49,8 @@ def collate(items: list[dict]) -> dict[str, Any]:
         "actions": torch.from_numpy(np.stack([it["actions"] for it in items]).astype(np.float32)),
         "action_mask": torch.from_numpy(np.stack([it["action_mask"] for it in items]).astype(bool)),
     }
+    if all("prev_tendons" in it for it in items):  # the lengths one step earlier (tendon_velocity)
+        out["prev_tendons"] = torch.from_numpy(np.stack([it["prev_tendons"] for it in items]).astype(np.float32))
     if all("target_uv" in it for it in items):
         out["target_uv"] = torch.from_numpy(np.stack([it["target_uv"] for it in items]).astype(np.float32))
     return out
@@ -94,12 +96,15 @@ def latest_checkpoint(out_dir: Path) -> Optional[Path]:
 
 def _batch_to(batch: dict, device: torch.device, norms, shift_px: int = 0,
               generator: Optional[torch.Generator] = None) -> dict:
+    if "tendon_deltas" in norms and "prev_tendons" not in batch:
+        raise ConfigError("tendon_velocity: the dataset's samples carry no prev_tendons")
     images, (anchors, target) = random_shift(batch["image"], shift_px, generator,
                                              (batch["anchors"], batch.get("target_uv")))
     return {
         "images": images.to(device, non_blocking=True),
         "instructions": batch["instruction"],
-        "tendons": norms["tendons"].normalize(batch["tendons"]).to(device),
+        "tendons": proprio_input(norms, batch["tendons"], batch.get("prev_tendons"),
+                                 "tendon_deltas" in norms).to(device),
         "actions": norms["commands"].normalize(batch["actions"]).to(device),
         "action_mask": batch["action_mask"].to(device),
         "anchors": anchors.to(device),
@@ -145,6 +150,11 @@ def train(cfg: SwimVLAConfig, out_dir: str | Path, dataset: Any = None, data_dir
 
         dataset = MirroredDemos(dataset)
     norms = normalizers_from_stats(dataset.stats)
+    if cfg.tendon_velocity:
+        if not hasattr(dataset, "tendon_series"):
+            raise ConfigError("tendon_velocity needs a dataset of episodes (its tendon_series), not "
+                              f"{type(dataset).__name__}")
+        norms["tendon_deltas"] = delta_normalizer(dataset.tendon_series())
     fingerprint = str(getattr(dataset, "fingerprint", "unknown"))
 
     torch.manual_seed(cfg.train.seed)  # identical init on every rank (DDP also broadcasts rank 0)

@@ -19,9 +19,11 @@ class RampPolicy:
     def __init__(self, side: int, peak: float, horizon: int = 15):
         self.side, self.peak, self.horizon = side, peak, horizon
         self.queries: list[tuple[np.ndarray, str, np.ndarray]] = []
+        self.previous: list[np.ndarray | None] = []
 
-    def predict(self, image, instruction, tendon_lengths, seed=None):
+    def predict(self, image, instruction, tendon_lengths, seed=None, previous_tendon_lengths=None):
         self.queries.append((image.copy(), instruction, np.array(tendon_lengths)))
+        self.previous.append(None if previous_tendon_lengths is None else np.array(previous_tendon_lengths))
         k = len(self.queries)
         chunk = np.zeros((self.horizon, 2), np.float32)
         chunk[:, self.side] = self.peak * np.minimum(1.0, (8 * (k - 1) + np.arange(self.horizon)) / 40)
@@ -54,6 +56,20 @@ def test_packing_rollout_builds_sequence_that_replays_open_loop(env):
     for c in res.commands:
         plant.step(c)
     assert evaluate(spec, plant.body_state()).success
+
+
+def test_each_query_gets_the_tendon_lengths_one_step_before_its_observation(env):
+    spec = sample_conditions(Task.PACKING, "test", n=1)[0]
+    policy = RampPolicy(side=0, peak=0.12)
+    res = virtual_rollout(policy, spec, env, execute_steps=8, max_steps=24, stop_on_success=False)
+    assert res.queries == 3 and policy.previous[0] is None  # at rest before the first command
+    plant = SpiRobEnv(render=False)  # the same commands replayed: the lengths after steps 7 and 15
+    plant.reset(spec)
+    lengths = [plant.step(c).tendon_lengths for c in res.commands]
+    for k in (1, 2):
+        np.testing.assert_allclose(policy.queries[k][2], lengths[8 * k - 1], atol=1e-9)
+        np.testing.assert_allclose(policy.previous[k], lengths[8 * k - 2], atol=1e-9)
+    assert not np.allclose(policy.previous[1], policy.queries[1][2])  # the body was moving
 
 
 def test_wrong_side_fails_and_runs_to_max_steps(env):
@@ -95,10 +111,10 @@ class SeededPolicy(RampPolicy):
         super().__init__(side=0, peak=0.12)
         self.good, self.seeds = good, []
 
-    def predict(self, image, instruction, tendon_lengths, seed=None):
+    def predict(self, image, instruction, tendon_lengths, seed=None, previous_tendon_lengths=None):
         self.seeds.append(seed)
         self.side = 0 if seed >= self.good * TRY_SEED_STRIDE else 1
-        return super().predict(image, instruction, tendon_lengths, seed)
+        return super().predict(image, instruction, tendon_lengths, seed, previous_tendon_lengths)
 
 
 def test_replanning_sends_the_first_try_that_succeeds_virtually(env):

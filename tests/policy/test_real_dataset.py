@@ -87,3 +87,65 @@ def test_start_weight_needs_per_sample_steps_and_a_positive_value():
         tiny_config("swim_vla", **{"train.start_tasks": ["reaching", "grasp"]})
     with pytest.raises(ConfigError, match="train.start_tasks must be a list, got 'reaching'"):
         tiny_config("swim_vla", **{"train.start_tasks": "reaching"})
+
+
+def test_tendon_velocity_reads_the_change_over_the_last_step(packing_dataset, tmp_path):
+    import json
+
+    from swim_demos.dataset import DemoDataset
+    from swim_demos.mirror import MirroredDemos
+    from swim_vla.checkpoint import CheckpointError
+    from swim_vla.normalization import delta_normalizer
+    from swim_vla.policy import Policy
+    from swim_vla.train import train
+
+    ds = DemoDataset(packing_dataset)
+    series = ds.tendon_series()
+    ep0 = series[0]
+    assert np.array_equal(ds[0]["prev_tendons"], ep0[0]) and np.array_equal(ds[5]["prev_tendons"], ep0[4])
+    assert np.array_equal(ds[5]["tendons"], ep0[5])
+    # symmetric bounds from |change| (so a mirrored dataset needs no other), over both columns
+    norm = delta_normalizer(series)
+    b = np.quantile(np.abs(np.concatenate([np.diff(t, axis=0) for t in series])).reshape(-1), 0.99)
+    np.testing.assert_allclose(norm.q99, [b, b], rtol=1e-6)
+    np.testing.assert_allclose(norm.q01, [-b, -b], rtol=1e-6)
+    assert b > 0
+    assert len(MirroredDemos(ds).tendon_series()) >= len(series)
+
+    res = train(tiny_config("swim_vla", tendon_velocity=True, **{"train.batch_size": 4}), tmp_path / "run",
+                data_dir=packing_dataset, steps=3, progress=False)
+    policy = Policy.load(res["policy"])
+    assert policy.reads_tendon_change and "tendon_deltas" in policy.normalizers
+    it = ds[5]
+    still = policy.predict(it["image"], it["instruction"], it["tendons"], seed=1).commands
+    np.testing.assert_array_equal(
+        still, policy.predict(it["image"], it["instruction"], it["tendons"], seed=1,
+                              previous_tendon_lengths=it["tendons"]).commands)  # None = at rest
+    moving = policy.predict(it["image"], it["instruction"], it["tendons"], seed=1,
+                            previous_tendon_lengths=it["tendons"] - 5 * b).commands
+    assert not np.allclose(still, moving)  # the change is read
+    with pytest.raises(Exception, match="previous_tendon_lengths shape"):
+        policy.predict(it["image"], it["instruction"], it["tendons"], previous_tendon_lengths=[0.4])
+    # a tendon_velocity checkpoint whose stats lost the change normaliser is refused at load
+    meta_path = tmp_path / "run" / "policy" / "meta.json"
+    meta = json.loads(meta_path.read_text())
+    del meta["stats"]["tendon_deltas"]
+    meta_path.write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match="tendon_deltas"):
+        Policy.load(tmp_path / "run" / "policy")
+
+
+def test_a_checkpoint_without_tendon_velocity_ignores_the_previous_lengths(packing_dataset, tmp_path):
+    from swim_demos.dataset import DemoDataset
+    from swim_vla.policy import Policy
+    from swim_vla.train import train
+
+    res = train(tiny_config("swim_vla", **{"train.batch_size": 4}), tmp_path / "run", data_dir=packing_dataset,
+                steps=2, progress=False)
+    policy = Policy.load(res["policy"])
+    it = DemoDataset(packing_dataset)[5]
+    assert not policy.reads_tendon_change
+    np.testing.assert_array_equal(
+        policy.predict(it["image"], it["instruction"], it["tendons"], seed=1).commands,
+        policy.predict(it["image"], it["instruction"], it["tendons"], seed=1,
+                       previous_tendon_lengths=it["tendons"] - 0.01).commands)
