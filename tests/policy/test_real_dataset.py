@@ -126,6 +126,12 @@ def test_tendon_velocity_reads_the_change_over_the_last_step(packing_dataset, tm
     assert not np.allclose(still, moving)  # the change is read
     with pytest.raises(Exception, match="previous_tendon_lengths shape"):
         policy.predict(it["image"], it["instruction"], it["tendons"], previous_tendon_lengths=[0.4])
+    # the virtual rollout feeds it (the simulator's float64 lengths, one step back) end to end
+    from spirob.sampling import sample_conditions
+    from swim_deploy.virtual_rollout import virtual_rollout
+
+    res = virtual_rollout(policy, sample_conditions("packing", "test", n=1)[0], max_steps=16, stop_on_success=False)
+    assert res.commands.shape == (16, 2) and np.isfinite(res.commands).all()
     # a tendon_velocity checkpoint whose stats lost the change normaliser is refused at load
     meta_path = tmp_path / "run" / "policy" / "meta.json"
     meta = json.loads(meta_path.read_text())
