@@ -2,6 +2,8 @@
 # lengths' change over the last 0.1 s step (`tendon_velocity`). Why: the shipped policy's grasps
 # fail by starting their wind-up over at re-queries, and position alone cannot tell a body
 # swinging back through straight from one at rest (docs/policy.md, "commands executed per query").
+# Measured (draws 0-2): reaching 133/150 against the shipped 130, grasping 136/300 against 156:
+# fewer wrap-0 failures, more stalled wraps; not adopted.
 name: swim_vla_tendon_velocity
 horizon: 15
 action_dim: 2
