@@ -2,7 +2,7 @@
 
 Two ways to ask (both may be wired in one dataflow):
 
-* ``request`` (Record ``{"id", "image", "tendons", "instruction"?}``) -> ``reply`` (Record ``{"id",
+* ``request`` (Record ``{"id", "image", "tendons", "previous_tendons"?, "instruction"?}``) -> ``reply`` (Record ``{"id",
   "commands", "anchors", "target", "compute_ms", "extra_ms"}``): the SWIM virtual world's queries.
 * live: the newest ``image`` and ``tendons`` are kept; each ``trigger`` (e.g. the motor node's
   "chunk played" event) starts a query on them, and so does their first arrival when ``autostart``.
@@ -83,8 +83,8 @@ def run(node, params: Params) -> None:
         node.send_output("latency", Array(np.array([ans.compute_ms, ans.extra_ms, ans.total_ms, age]),
                                           names=["compute", "extra", "total", "image_age"], units="ms"))
 
-    image = tendons = None
-    history = TendonHistory()  # for checkpoints that read the tendons' change over the last step
+    image = None
+    tendons = TendonHistory()  # the newest lengths, and those one step before (tendon_velocity checkpoints)
     image_stamp = None
     live_queries = 0
     pending = params.autostart
@@ -111,13 +111,12 @@ def run(node, params: Params) -> None:
         if event.id == "image":
             image, image_stamp = event.value.data, event.header.stamp_ns
         elif event.id == "tendons":
-            tendons = event.value.data
-            history.add(event.header.stamp_ns, tendons)
+            tendons.add(event.header.stamp_ns, event.value.data)
         elif event.id == "trigger":
             pending = True
-        if pending and image is not None and tendons is not None:
+        if pending and image is not None and tendons.newest is not None:
             pending = False
-            ans = server.query(image, params.instruction, tendons, history.previous())
+            ans = server.query(image, params.instruction, tendons.newest, tendons.previous())
             live_queries += 1
             node.send_output("chunk", Array(ans.commands, names=["left", "right"], units="N m", kind="command_chunk"))
             publish(ans, image_stamp)
