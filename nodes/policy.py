@@ -2,12 +2,14 @@
 
 Two ways to ask (both may be wired in one dataflow):
 
-* ``request`` (Record ``{"id", "image", "tendons", "previous_tendons"?, "instruction"?}``) -> ``reply`` (Record ``{"id",
+* ``request`` (Record ``{"id", "image", "tendons", "previous_tendons"?, "step"?, "instruction"?}``) -> ``reply`` (Record ``{"id",
   "commands", "anchors", "target", "compute_ms", "extra_ms"}``): the SWIM virtual world's queries.
 * live: the newest ``image`` and ``tendons`` are kept; each ``trigger`` (e.g. the motor node's
   "chunk played" event) starts a query on them, and so does their first arrival when ``autostart``.
   The chunk goes out on ``chunk`` (Array (H, 2), kind ``command_chunk``; after ``max_queries`` the
   node finishes, which closes ``chunk``, so the motor node knows the last chunk has come).
+  Checkpoints that read the episode clock get the commands played since the first chunk went out
+  (``EpisodeClock``: elapsed control steps at the frame's stamp).
 
 Every query also publishes the view it saw, its VSP anchors (diagnostics checkpoints), where it
 located the named target (checkpoints with a locator) and
@@ -61,7 +63,7 @@ def run(node, params: Params) -> None:
 
     import numpy as np
 
-    from swim_deploy.policy_server import PolicyServer, TendonHistory, answer_points
+    from swim_deploy.policy_server import EpisodeClock, PolicyServer, TendonHistory, answer_points
 
     prepare = None
     if params.calibration:
@@ -86,6 +88,7 @@ def run(node, params: Params) -> None:
     image = None
     tendons = TendonHistory()  # the newest lengths, and those one step before (tendon_velocity checkpoints)
     image_stamp = None
+    clock = EpisodeClock()  # commands played since the first live chunk (episode_clock checkpoints)
     live_queries = 0
     pending = params.autostart
     for event in node:
@@ -98,7 +101,8 @@ def run(node, params: Params) -> None:
             try:
                 prev = req.get("previous_tendons")
                 ans = server.query(np.asarray(req["image"]), req.get("instruction") or params.instruction,
-                                   np.asarray(req["tendons"]), None if prev is None else np.asarray(prev))
+                                   np.asarray(req["tendons"]), None if prev is None else np.asarray(prev),
+                                   req.get("step"))
             except (KeyError, ValueError) as exc:  # a bad request is the requester's bug: say which
                 node.logger.error("bad request %s: %s", req.get("id"), exc)
                 node.send_output("reply", Record({"id": req.get("id"), "error": str(exc)}, schema="policy_reply"))
@@ -116,9 +120,11 @@ def run(node, params: Params) -> None:
             pending = True
         if pending and image is not None and tendons.newest is not None:
             pending = False
-            ans = server.query(image, params.instruction, tendons.newest, tendons.previous())
+            ans = server.query(image, params.instruction, tendons.newest, tendons.previous(),
+                               clock.steps_at(image_stamp))
             live_queries += 1
             node.send_output("chunk", Array(ans.commands, names=["left", "right"], units="N m", kind="command_chunk"))
+            clock.started(time.time_ns())
             publish(ans, image_stamp)
             if params.max_queries and live_queries >= params.max_queries:
                 node.logger.info("sent %d chunks, finishing", live_queries)

@@ -8,6 +8,7 @@ episode:
     instruction  str
     tendons      float32 (2,)           tendon lengths at that frame
     prev_tendons float32 (2,)           tendon lengths one step earlier (= tendons at step 0)
+    step         int                    commands executed before that frame (the episode clock)
     anchors      float32 (4, 2)         body anchors in normalised image coords of that frame
     actions      float32 (H, 2)         commands t .. t+H-1; past the episode end the last
                                         command is repeated
@@ -158,6 +159,7 @@ class DemoDataset:
             "instruction": e["instruction"],
             "tendons": self._tendons[ep][t].copy(),
             "prev_tendons": self._tendons[ep][max(t - 1, 0)].copy(),  # at rest before the first step
+            "step": t,  # commands executed before this frame (the episode clock)
             "anchors": self._anchors[ep][t].copy(),
             "actions": actions,
             "action_mask": mask,

@@ -73,16 +73,17 @@ class PolicyServer:
         self.shape = tuple(self.policy.cfg.image_shape)
 
     def query(self, image: np.ndarray, instruction: str, tendon_lengths: np.ndarray,
-              previous_tendon_lengths: np.ndarray | None = None) -> Answer:
+              previous_tendon_lengths: np.ndarray | None = None, step: int | None = None) -> Answer:
         """Answer one query; raises ``swim_vla.policy.PolicyInputError`` naming a bad input.
-        ``previous_tendon_lengths``: one 0.1 s step earlier (read by tendon_velocity checkpoints)."""
+        ``previous_tendon_lengths``: one 0.1 s step earlier (read by tendon_velocity checkpoints);
+        ``step``: commands executed since the episode began (read by episode_clock checkpoints)."""
         t0 = time.perf_counter()
         view = image
         if self.prepare is not None and tuple(image.shape) != self.shape:
             view = self.prepare(image)
         prev = None if previous_tendon_lengths is None else np.asarray(previous_tendon_lengths, dtype=np.float32)
         out = self.policy.predict(view, instruction, np.asarray(tendon_lengths, dtype=np.float32),
-                                  seed=self.seed + self.queries, previous_tendon_lengths=prev)
+                                  seed=self.seed + self.queries, previous_tendon_lengths=prev, step=step)
         self.queries += 1
         compute = (time.perf_counter() - t0) * 1000
         t1 = time.perf_counter()
@@ -95,6 +96,26 @@ class PolicyServer:
 
 #: The policy's control step: ``previous_tendon_lengths`` means the lengths this long before.
 CONTROL_STEP_S = 0.1
+
+
+class EpisodeClock:
+    """Commands executed since the first live chunk went out, from the robot's 10 Hz control
+    clock (``episode_clock`` checkpoints): the motors play one command per CONTROL_STEP_S from
+    the first chunk on, so elapsed time is the count, whatever the query latency."""
+
+    def __init__(self) -> None:
+        self.start_ns: int | None = None
+
+    def started(self, stamp_ns: int) -> None:
+        """The first chunk went out at ``stamp_ns`` (later calls change nothing)."""
+        if self.start_ns is None:
+            self.start_ns = int(stamp_ns)
+
+    def steps_at(self, stamp_ns: int | None) -> int:
+        """Commands executed by ``stamp_ns`` (0 before the first chunk, or without a stamp then)."""
+        if self.start_ns is None or stamp_ns is None:
+            return 0
+        return max(0, int(round((int(stamp_ns) - self.start_ns) / 1e9 / CONTROL_STEP_S)))
 
 
 class TendonHistory:

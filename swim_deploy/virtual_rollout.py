@@ -34,8 +34,9 @@ class ChunkPolicy(Protocol):
     """What the rollout needs from a policy (``swim_vla.Policy`` satisfies it)."""
 
     def predict(self, image: np.ndarray, instruction: str, tendon_lengths: np.ndarray, seed: int | None = None,
-                previous_tendon_lengths: np.ndarray | None = None):
-        """``previous_tendon_lengths``: one 0.1 s step before ``tendon_lengths`` (None at rest)."""
+                previous_tendon_lengths: np.ndarray | None = None, step: int | None = None):
+        """``previous_tendon_lengths``: one 0.1 s step before ``tendon_lengths`` (None at rest);
+        ``step``: the commands executed since the episode began (the episode clock)."""
 
 
 @dataclass
@@ -95,7 +96,7 @@ def _rollout(policy: ChunkPolicy, spec: SceneSpec, env: SpiRobEnv, execute_steps
     while len(executed) < max_steps:
         t0 = time.perf_counter()
         out = policy.predict(obs.image, spec.instruction, obs.tendon_lengths, seed=seed + queries,
-                             previous_tendon_lengths=previous)
+                             previous_tendon_lengths=previous, step=len(executed))
         policy_s += time.perf_counter() - t0
         queries += 1
         if getattr(out, "anchors", None) is not None:

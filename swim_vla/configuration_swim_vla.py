@@ -194,6 +194,11 @@ class SwimVLAConfig:
     # [lengths, change]). Why: lengths alone alias a body swinging back through straight with one
     # at rest, and grasps fail by restarting their wind-up at re-queries (docs/policy.md, "K").
     tendon_velocity: bool = False
+    # Also feed the episode clock: the number of commands executed since the episode began
+    # (normalisation.clock_feature). Why: the experts' demonstrations are torque profiles in time
+    # (swing, ramp, release, re-wrap), and the head, reading the scene alone, loses their phase at
+    # re-queries (docs/policy.md, "the episode clock"). Every deployment knows how many commands it sent.
+    episode_clock: bool = False
     image_shape: tuple[int, int, int] = (256, 256, 3)
     vision: VisionConfig = field(default_factory=VisionConfig)
     text: TextConfig = field(default_factory=TextConfig)
@@ -221,8 +226,9 @@ class SwimVLAConfig:
 
     @property
     def proprio_input_dim(self) -> int:
-        """Width of the proprio token's input: the lengths, and their change with tendon_velocity."""
-        return self.proprio_dim * (2 if self.tendon_velocity else 1)
+        """Width of the proprio token's input: the lengths, their change with tendon_velocity, and
+        the episode clock with episode_clock."""
+        return self.proprio_dim * (2 if self.tendon_velocity else 1) + (1 if self.episode_clock else 0)
 
     @property
     def use_vsp(self) -> bool:

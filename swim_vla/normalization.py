@@ -93,14 +93,30 @@ def delta_normalizer(tendon_series: Any) -> Normalizer:
     return Normalizer("tendon_deltas", [-b] * dim, [b] * dim)
 
 
+#: The episode clock reads -1 at an episode's first command and +1 from this many commands on
+#: (the evaluation's 100-step limit; the demonstrations are shorter).
+CLOCK_SPAN_STEPS = 100
+
+
+def clock_feature(steps: Any) -> torch.Tensor:
+    """The episode clock as the proprio token reads it, (B, 1) in [-1, 1], from the number of
+    commands executed since the episode began (B,)."""
+    s = torch.as_tensor(steps, dtype=torch.float32).reshape(-1, 1)
+    if not torch.isfinite(s).all() or (s < 0).any():
+        raise ValueError(f"episode clock: step counts must be finite and >= 0, got {s.flatten().tolist()}")
+    return 2.0 * (s / CLOCK_SPAN_STEPS).clamp(max=1.0) - 1.0
+
+
 def proprio_input(norms: Mapping[str, Normalizer], tendons: Any, previous: Any = None,
-                  velocity: bool = False) -> torch.Tensor:
-    """What the proprio token reads: normalised lengths and, with ``velocity``, their normalised
-    change since ``previous`` (the lengths one step earlier; None: at rest). Training and the
-    Policy both build it here."""
+                  velocity: bool = False, steps: Any = None) -> torch.Tensor:
+    """What the proprio token reads: normalised lengths; with ``velocity`` their normalised change
+    since ``previous`` (the lengths one step earlier; None: at rest); with ``steps`` (commands
+    executed so far, one per row) the episode clock. Training and the Policy both build it here."""
     t = torch.as_tensor(tendons, dtype=torch.float32)
-    x = norms["tendons"].normalize(t)
-    if not velocity:
-        return x
-    p = t if previous is None else torch.as_tensor(previous, dtype=torch.float32)
-    return torch.cat([x, norms["tendon_deltas"].normalize(t - p)], dim=-1)
+    parts = [norms["tendons"].normalize(t)]
+    if velocity:
+        p = t if previous is None else torch.as_tensor(previous, dtype=torch.float32)
+        parts.append(norms["tendon_deltas"].normalize(t - p))
+    if steps is not None:
+        parts.append(clock_feature(steps).reshape(*t.shape[:-1], 1))
+    return torch.cat(parts, dim=-1) if len(parts) > 1 else parts[0]

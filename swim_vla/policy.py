@@ -104,12 +104,31 @@ class Policy:
             raise PolicyInputError(f"{name} contain NaN/Inf: {ten.tolist()}")
         return ten.reshape(B, -1)
 
-    def _tensors(self, image: np.ndarray, ten: np.ndarray, previous: Optional[np.ndarray] = None
-                 ) -> tuple[torch.Tensor, torch.Tensor]:
+    def _tensors(self, image: np.ndarray, ten: np.ndarray, previous: Optional[np.ndarray] = None,
+                 step: Any = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Checked inputs -> (uint8 image tensor, the proprio token's input) on the policy's device."""
         img_t = torch.from_numpy(np.require(image, requirements=["C", "W"])).to(self.device)
-        ten_n = proprio_input(self.normalizers, np.array(ten), previous, self.cfg.tendon_velocity).to(self.device)
+        steps = self._steps(step, image.shape[0]) if self.cfg.episode_clock else None
+        ten_n = proprio_input(self.normalizers, np.array(ten), previous, self.cfg.tendon_velocity,
+                              steps).to(self.device)
         return img_t, ten_n
+
+    def _steps(self, step: Any, B: int) -> np.ndarray:
+        """The episode clock's input, checked: one count >= 0 of executed commands per observation."""
+        if step is None:
+            raise PolicyInputError("this checkpoint reads the episode clock (episode_clock): pass step, "
+                                   "the number of commands executed since the episode began")
+        s = np.asarray(step)
+        if s.ndim == 0:
+            s = np.full(B, s)
+        if s.shape != (B,) or not np.issubdtype(s.dtype, np.number) or not np.isfinite(s).all() or (s < 0).any():
+            raise PolicyInputError(f"step must be a count >= 0 of executed commands (one per observation), got {step!r}")
+        return s.astype(np.float32)
+
+    @property
+    def reads_episode_clock(self) -> bool:
+        """Whether the checkpoint reads the episode clock (``step`` in ``predict``)."""
+        return bool(self.cfg.episode_clock)
 
     @property
     def reads_tendon_change(self) -> bool:
@@ -119,18 +138,19 @@ class Policy:
     # ------------------------------------------------------------------ predict
     @torch.no_grad()
     def predict(self, image: Any, instruction: str | Sequence[str], tendon_lengths: Any, seed: Optional[int] = None,
-                return_anchors: bool = True, previous_tendon_lengths: Any = None) -> PolicyOutput:
+                return_anchors: bool = True, previous_tendon_lengths: Any = None, step: Any = None) -> PolicyOutput:
         """Predict an H-step command chunk (with ``return_anchors``, also the VSP anchors and the
         located target where the checkpoint has them). ``seed=None`` uses the policy's default seed, so a
         query is reproducible; pass different seeds to draw different diffusion samples.
         ``previous_tendon_lengths``: the lengths one 0.1 s step before ``tendon_lengths``, read by
-        ``tendon_velocity`` checkpoints (None: the body is at rest); others ignore it."""
+        ``tendon_velocity`` checkpoints (None: the body is at rest); others ignore it. ``step``: the
+        commands executed since the episode began, read (and required) by ``episode_clock`` checkpoints."""
         image, instr, ten, batched = self._check(image, instruction, tendon_lengths)
         prev = None
         if previous_tendon_lengths is not None:
             prev = self._tendon_array(previous_tendon_lengths, "previous_tendon_lengths", image.shape[0], batched)
         g = torch.Generator().manual_seed(self.default_seed if seed is None else int(seed))
-        img_t, ten_n = self._tensors(image, ten, prev)
+        img_t, ten_n = self._tensors(image, ten, prev, step)
         a_n, anchors, target = self.model.predict_normalized(img_t, instr, ten_n, g, with_anchors=return_anchors)
         cmds = self.normalizers["commands"].unnormalize(a_n.cpu()).numpy().astype(np.float32)
         if not np.isfinite(cmds).all():
@@ -144,14 +164,15 @@ class Policy:
         return PolicyOutput(commands=cmds, anchors=anc, target=tgt)
 
     @torch.no_grad()
-    def locate(self, image: Any, instruction: str, tendon_lengths: Any) -> Optional[np.ndarray]:
+    def locate(self, image: Any, instruction: str, tendon_lengths: Any, step: int = 0) -> Optional[np.ndarray]:
         """Where the policy thinks the named target is: (u, v) in normalised image coordinates, from
-        the locator's keypoint 0 or the grounding head; None when the checkpoint has neither."""
+        the locator's keypoint 0 or the grounding head; None when the checkpoint has neither.
+        ``step``: the episode clock, for checkpoints that read it (default: the episode's start)."""
         if not self.can_locate:
             return None
         image, instr, ten, batched = self._check(image, instruction, tendon_lengths)
         if batched:
             raise PolicyInputError("locate takes one observation, not a batch")
-        img_t, ten_n = self._tensors(image, ten)
+        img_t, ten_n = self._tensors(image, ten, step=step)
         h, _, kp = self.model.encode_all(img_t, instr, ten_n)
         return self.model.located_target(h, kp)[0].cpu().numpy()

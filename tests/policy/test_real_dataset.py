@@ -155,3 +155,43 @@ def test_a_checkpoint_without_tendon_velocity_ignores_the_previous_lengths(packi
         policy.predict(it["image"], it["instruction"], it["tendons"], seed=1).commands,
         policy.predict(it["image"], it["instruction"], it["tendons"], seed=1,
                        previous_tendon_lengths=it["tendons"] - 0.01).commands)
+
+
+def test_episode_clock_reads_the_commands_executed_so_far(packing_dataset, tmp_path):
+    import torch
+
+    from swim_demos.dataset import DemoDataset
+    from swim_demos.mirror import MirroredDemos
+    from swim_vla.normalization import CLOCK_SPAN_STEPS, clock_feature
+    from swim_vla.policy import Policy, PolicyInputError
+    from swim_vla.train import train
+
+    ds = DemoDataset(packing_dataset)
+    for i in (0, 5, len(ds) - 1):
+        assert ds[i]["step"] == ds.locate(i)[1]
+    mirrored = MirroredDemos(ds)
+    steps = mirrored.sample_steps()  # mirrors (where kept) keep the time
+    assert all(mirrored[i]["step"] == steps[i] for i in range(0, len(mirrored), 3))
+    np.testing.assert_allclose(clock_feature([0, CLOCK_SPAN_STEPS / 2, CLOCK_SPAN_STEPS, 3 * CLOCK_SPAN_STEPS]),
+                               torch.tensor([[-1.0], [0.0], [1.0], [1.0]]))
+    with pytest.raises(ValueError, match="step counts"):
+        clock_feature([3, -1])
+
+    res = train(tiny_config("swim_vla", episode_clock=True, **{"train.batch_size": 4}), tmp_path / "run",
+                data_dir=packing_dataset, steps=3, progress=False)
+    policy = Policy.load(res["policy"])
+    assert policy.reads_episode_clock and policy.cfg.proprio_input_dim == 3
+    it = ds[5]
+    early = policy.predict(it["image"], it["instruction"], it["tendons"], seed=1, step=0).commands
+    late = policy.predict(it["image"], it["instruction"], it["tendons"], seed=1, step=60).commands
+    assert not np.allclose(early, late)  # the clock is read
+    with pytest.raises(PolicyInputError, match="reads the episode clock"):
+        policy.predict(it["image"], it["instruction"], it["tendons"])
+    with pytest.raises(PolicyInputError, match="count >= 0"):
+        policy.predict(it["image"], it["instruction"], it["tendons"], step=-2)
+    # a checkpoint without the clock ignores it
+    plain = Policy.load(train(tiny_config("swim_vla", **{"train.batch_size": 4}), tmp_path / "plain",
+                              data_dir=packing_dataset, steps=2, progress=False)["policy"])
+    assert not plain.reads_episode_clock
+    np.testing.assert_array_equal(plain.predict(it["image"], it["instruction"], it["tendons"], seed=1, step=0).commands,
+                                  plain.predict(it["image"], it["instruction"], it["tendons"], seed=1, step=60).commands)
