@@ -120,9 +120,11 @@ def run(node, params: Params) -> None:
             pending = True
         if pending and image is not None and tendons.newest is not None:
             pending = False
-            ans = server.query(image, params.instruction, tendons.newest, tendons.previous(),
-                               clock.steps_at(image_stamp))
+            step = clock.steps_at(image_stamp)
+            ans = server.query(image, params.instruction, tendons.newest, tendons.previous(), step)
             live_queries += 1
+            if server.policy.reads_episode_clock:
+                node.logger.info("live query %d at episode step %d", live_queries, step)
             node.send_output("chunk", Array(ans.commands, names=["left", "right"], units="N m", kind="command_chunk"))
             clock.started(time.time_ns())
             publish(ans, image_stamp)

@@ -52,6 +52,17 @@ def checkpoint(tmp_path_factory) -> Path:
     return Path(res["policy"]).with_name("policy_diagnostics")
 
 
+@pytest.fixture(scope="module")
+def clock_checkpoint(checkpoint) -> Path:
+    """The same, reading the episode clock (trained on the same demonstrations)."""
+    from swim_vla.train import train
+
+    root = checkpoint.parents[1]
+    res = train(tiny_config("swim_vla", episode_clock=True, **{"train.batch_size": 4}), root / "clock_run",
+                data_dir=root / "demos", steps=3, progress=False)
+    return Path(res["policy"])
+
+
 @pytest.fixture
 def rig():
     with rig_process("grasping", CONDITION, fps=15, placement_seed=CONDITION) as r:
@@ -150,6 +161,22 @@ def test_direct_plays_8_of_each_15_and_requeries_on_the_newest_frame(rig, checkp
     for _, xy in rows(run.rrd, "policy/target", "Points2D:positions"):  # over the 256x256 view it saw
         assert np.all((np.asarray(xy) >= 0) & (np.asarray(xy) <= 256))
     assert _idle(rig)
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_both_deployments_give_a_clock_checkpoint_the_commands_played_so_far(rig, clock_checkpoint, tmp_path):
+    # SWIM: each request carries the virtual rollout's count (a request without it is refused)
+    run = Run(_flow(tmp_path, "swim", rig, clock_checkpoint, virtual_world={"max_steps": 16}), tmp_path)
+    assert run.wait() == 0, run.text
+    assert topic_counts(run.rrd)["policy/reply"] == 2
+    # direct: the policy node counts the control steps since its first chunk went out
+    (tmp_path / "direct").mkdir()
+    run = Run(_flow(tmp_path / "direct", "direct", rig, clock_checkpoint, policy={"max_queries": 3}), tmp_path / "direct")
+    assert run.wait() == 0, run.text
+    steps = [int(line.rsplit(" ", 1)[1]) for line in run.text.splitlines() if "at episode step" in line]
+    assert len(steps) == 3 and steps[0] == 0, run.text
+    assert all(6 <= b - a <= 14 for a, b in zip(steps, steps[1:])), steps  # one chunk of 8 played between
 
 
 @pytest.mark.slow
