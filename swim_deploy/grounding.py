@@ -90,7 +90,7 @@ def diagnose(policy_dir: str | Path, tasks: tuple[str, ...] = ("packing", "reach
     rows = []
     for spec in tqdm(specs, desc="grounding", disable=not progress, unit="cond"):
         obs = env.reset(spec)
-        first = policy.predict(obs.image, spec.instruction, obs.tendon_lengths, seed=seed).commands
+        first = policy.predict(obs.image, spec.instruction, obs.tendon_lengths, seed=seed, step=0).commands
         success, seq_side = outcomes.get(spec.condition_id, (None, None))
         row = GroundingRow(spec.condition_id, spec.task.value, spec.instruction, wanted_side(spec), chunk_side(first),
                            success=success, sequence_side=seq_side)
@@ -98,7 +98,7 @@ def diagnose(policy_dir: str | Path, tasks: tuple[str, ...] = ("packing", "reach
             row.start_bend = int(np.sign(sum(spec.robot.reset_joints)))
             flipped = mirror_instruction(spec.instruction)
             if flipped != spec.instruction:
-                renamed = policy.predict(obs.image, flipped, obs.tendon_lengths, seed=seed).commands
+                renamed = policy.predict(obs.image, flipped, obs.tendon_lengths, seed=seed, step=0).commands
                 row.renamed_to, row.renamed_chosen = ("right" if row.wanted > 0 else "left"), chunk_side(renamed)
         tgt = spec.target
         if tgt is not None:
@@ -116,7 +116,7 @@ def diagnose(policy_dir: str | Path, tasks: tuple[str, ...] = ("packing", "reach
             if others and tgt.name in spec.instruction:
                 other = max(others, key=lambda o: abs(o.y))
                 text = spec.instruction.replace(tgt.name, other.name)
-                renamed = policy.predict(obs.image, text, obs.tendon_lengths, seed=seed).commands
+                renamed = policy.predict(obs.image, text, obs.tendon_lengths, seed=seed, step=0).commands
                 row.renamed_to, row.renamed_chosen = other.name, chunk_side(renamed)
         rows.append(row)
     env.close()
