@@ -195,9 +195,10 @@ class SwimVLAConfig:
     # at rest, and grasps fail by restarting their wind-up at re-queries (docs/policy.md, "K").
     tendon_velocity: bool = False
     # Also feed the episode clock: the number of commands executed since the episode began
-    # (normalisation.clock_feature). Why: the experts' demonstrations are torque profiles in time
+    # (normalization.clock_feature). Why: the experts' demonstrations are torque profiles in time
     # (swing, ramp, release, re-wrap), and the head, reading the scene alone, loses their phase at
-    # re-queries (docs/policy.md, "the episode clock"). Every deployment knows how many commands it sent.
+    # re-queries; every deployment knows how many commands it sent. Measured: it removes wrap-0
+    # failures but not failures (docs/policy.md, "A fifth lever: the episode clock"; not adopted).
     episode_clock: bool = False
     image_shape: tuple[int, int, int] = (256, 256, 3)
     vision: VisionConfig = field(default_factory=VisionConfig)

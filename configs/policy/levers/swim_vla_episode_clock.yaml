@@ -2,7 +2,8 @@
 # (`episode_clock`: commands executed since the episode began). Why: the experts' demonstrations are
 # torque profiles in time, and with the same diffusion noise at every query the shipped policy grasps
 # only 16/9/8 of 100 (draws 0-2, against 51/55/50): what it does next comes from the noise, not from
-# the phase it is in (docs/policy.md, "the episode clock").
+# the phase it is in (docs/policy.md, "A fifth lever: the episode clock"). Measured (draws 0-2): reaching 130/150,
+# grasping 155/300 against the shipped 130, 156 (with fixed noise it grasps 34): not adopted.
 name: swim_vla_episode_clock
 horizon: 15
 action_dim: 2
