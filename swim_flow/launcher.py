@@ -205,6 +205,20 @@ class Launcher:
                 return
             p.last = st
 
+    def _read_final_counts(self) -> None:
+        """The recorder's final per-topic counts, from the file it writes after its last flush.
+
+        Its live stats arrive over Zenoh every 0.5 s and its final one as it exits, which can
+        reach us after the report (or never); the file cannot, so the report counts what was written."""
+        path = Path(f"{self.recording_path}.counts.json")
+        try:
+            final = json.loads(path.read_text())
+        except (OSError, ValueError):
+            return  # no file (the recorder was killed): the last live stats stand
+        counts = final.get("counts") if isinstance(final, dict) else None
+        if final.get("run_id") == self.run_id and isinstance(counts, dict):  # not an earlier run's file
+            self.recorder_counts = {str(k): int(v) for k, v in counts.items()}
+
     def _fold_stats(self, p: Proc) -> None:
         """Add the finished incarnation's counts to the node's totals."""
         with self._stats_lock:
@@ -487,6 +501,7 @@ class Launcher:
                 self.recorder.send_signal(signal.SIGTERM)  # the recorder drains, flushes and exits
                 self._escalate([self.recorder], 0.0, term_wait=10.0)
             self._rec_reader.join(timeout=2)  # its last lines (counts, warnings) before the report
+            self._read_final_counts()
         self._report()
         try:
             self.session.close()

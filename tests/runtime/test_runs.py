@@ -261,3 +261,24 @@ def test_ctrl_c_while_the_launcher_exits_does_not_kill_it(tmp_path, run_id):
     assert p.returncode == 0, (sent, "".join(lines) + out)
     assert "Traceback" not in out
     assert not processes_with(run_id)
+
+
+def test_the_report_counts_what_the_recorder_wrote_not_its_last_live_stats(tmp_path):
+    """The recorder's final stats can reach the launcher after the report; its counts file cannot."""
+    import json
+
+    from swim_flow.dataflow import load
+    from swim_flow.launcher import Launcher, RunOptions
+
+    rec = tmp_path / "pp.rrd"
+    launcher = Launcher(load(ROOT / "dataflows/examples/pingpong.yaml"), RunOptions(record=str(rec), run_id="r-1"))
+    launcher.recorder_counts = {"ping/out": 24}  # the last live stats, one message behind
+    launcher._read_final_counts()
+    assert launcher.recorder_counts == {"ping/out": 24}  # no file (recorder killed): they stand
+    counts_file = tmp_path / "pp.rrd.counts.json"
+    counts_file.write_text(json.dumps({"run_id": "r-0", "counts": {"ping/out": 3}}))
+    launcher._read_final_counts()
+    assert launcher.recorder_counts == {"ping/out": 24}  # an earlier run's file is not this run's
+    counts_file.write_text(json.dumps({"run_id": "r-1", "counts": {"ping/out": 25}}))
+    launcher._read_final_counts()
+    assert launcher.recorder_counts == {"ping/out": 25}
