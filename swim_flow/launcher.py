@@ -215,8 +215,10 @@ class Launcher:
             final = json.loads(path.read_text())
         except (OSError, ValueError):
             return  # no file (the recorder was killed): the last live stats stand
-        counts = final.get("counts") if isinstance(final, dict) else None
-        if final.get("run_id") == self.run_id and isinstance(counts, dict):  # not an earlier run's file
+        if not isinstance(final, dict) or final.get("run_id") != self.run_id:
+            return  # not a counts file, or an earlier run's
+        counts = final.get("counts")
+        if isinstance(counts, dict):
             self.recorder_counts = {str(k): int(v) for k, v in counts.items()}
 
     def _fold_stats(self, p: Proc) -> None:

@@ -279,6 +279,9 @@ def test_the_report_counts_what_the_recorder_wrote_not_its_last_live_stats(tmp_p
     counts_file.write_text(json.dumps({"run_id": "r-0", "counts": {"ping/out": 3}}))
     launcher._read_final_counts()
     assert launcher.recorder_counts == {"ping/out": 24}  # an earlier run's file is not this run's
+    counts_file.write_text("[1, 2]")
+    launcher._read_final_counts()
+    assert launcher.recorder_counts == {"ping/out": 24}  # not a counts file
     counts_file.write_text(json.dumps({"run_id": "r-1", "counts": {"ping/out": 25}}))
     launcher._read_final_counts()
     assert launcher.recorder_counts == {"ping/out": 25}
