@@ -161,7 +161,7 @@ def test_episode_clock_reads_the_commands_executed_so_far(packing_dataset, tmp_p
     import torch
 
     from swim_demos.dataset import DemoDataset
-    from swim_demos.mirror import MirroredDemos
+    from swim_demos.mirror import mirror_sample
     from swim_vla.normalization import CLOCK_SPAN_STEPS, clock_feature
     from swim_vla.policy import Policy, PolicyInputError
     from swim_vla.train import train
@@ -169,9 +169,8 @@ def test_episode_clock_reads_the_commands_executed_so_far(packing_dataset, tmp_p
     ds = DemoDataset(packing_dataset)
     for i in (0, 5, len(ds) - 1):
         assert ds[i]["step"] == ds.locate(i)[1]
-    mirrored = MirroredDemos(ds)
-    steps = mirrored.sample_steps()  # mirrors (where kept) keep the time
-    assert all(mirrored[i]["step"] == steps[i] for i in range(0, len(mirrored), 3))
+    assert mirror_sample(ds[5])["step"] == 5  # a mirrored sample keeps the time (this dataset's mirrors
+    # all land in test cells and are dropped, so MirroredDemos itself would hold none to check)
     np.testing.assert_allclose(clock_feature([0, CLOCK_SPAN_STEPS / 2, CLOCK_SPAN_STEPS, 3 * CLOCK_SPAN_STEPS]),
                                torch.tensor([[-1.0], [0.0], [1.0], [1.0]]))
     with pytest.raises(ValueError, match="step counts"):
