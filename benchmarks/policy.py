@@ -31,7 +31,7 @@ def main() -> None:
     from swim_vla.normalization import normalizers_from_stats
     from swim_vla.policy import Policy
     from swim_vla.synthetic import SyntheticDemoDataset
-    from swim_vla.train import _batch_to, collate
+    from swim_vla.train import _batch_to, collate, make_optimizer
 
     cfg = SwimVLAConfig.from_yaml(args.config)
     ds = SyntheticDemoDataset(max(16, args.batch), seed=0)
@@ -67,7 +67,7 @@ def main() -> None:
     model.train()
     dev = torch.device(args.device)
     b = _batch_to(collate([ds[i] for i in range(args.batch)]), dev, norms)
-    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=3e-4)
+    opt = make_optimizer([p for p in model.parameters() if p.requires_grad], cfg)  # what training uses
     for bf16 in (False, True):
         times = []
         for s in range(args.train_steps + 3):

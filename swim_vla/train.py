@@ -1,6 +1,6 @@
 """Training loop (Diffusion-Policy style, kept flat on purpose so it reads top to bottom).
 
-AdamW + linear warmup + cosine decay, an optional EMA of the weights, optional bf16 autocast,
+AdamW (fused where torch has a kernel) + linear warmup + cosine decay, an optional EMA of the weights, optional bf16 autocast,
 gradient clipping, periodic training checkpoints with resume, tqdm progress, metrics CSV and a
 loss-curve PNG. Distributed when launched by ``torchrun`` (NCCL on GPUs, gloo on CPU); LoRA on the
 trunk whenever the config names ``trunk.pretrained_dir``.
@@ -68,6 +68,18 @@ def lr_lambda(cfg: SwimVLAConfig, total: int):
         return tr.min_lr_ratio + (1 - tr.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * p))
 
     return f
+
+
+def make_optimizer(params: list[torch.nn.Parameter], cfg: SwimVLAConfig) -> torch.optim.AdamW:
+    """AdamW with the config's settings, fused into one kernel where torch has one for the device
+    (CPU and CUDA from torch 2.4): one update over the model's ~200 parameter tensors instead of a
+    loop of small ops, 5-7 % faster training steps at one CPU thread here (none measurable at two).
+    The same algorithm (fp32 rounding aside) with the same state dict, so checkpoints resume either way."""
+    kw = dict(lr=cfg.train.lr, betas=cfg.train.betas, weight_decay=cfg.train.weight_decay)
+    try:
+        return torch.optim.AdamW(params, fused=True, **kw)
+    except (RuntimeError, ValueError, TypeError):  # no fused kernel for this device / torch version
+        return torch.optim.AdamW(params, **kw)
 
 
 def use_bf16(cfg: SwimVLAConfig, device: torch.device) -> bool:
@@ -164,7 +176,7 @@ def train(cfg: SwimVLAConfig, out_dir: str | Path, dataset: Any = None, data_dir
     torch.manual_seed(cfg.train.seed)  # identical init on every rank (DDP also broadcasts rank 0)
     model = SwimVLAModel(cfg).to(dev)
     params = [p for p in model.parameters() if p.requires_grad]
-    opt = torch.optim.AdamW(params, lr=cfg.train.lr, betas=cfg.train.betas, weight_decay=cfg.train.weight_decay)
+    opt = make_optimizer(params, cfg)
     ema = None
     if cfg.train.ema_decay > 0:  # the average the deployable checkpoint is made of
         from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn

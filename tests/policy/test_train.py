@@ -17,7 +17,7 @@ from swim_vla.modeling_swim_vla import SwimVLAModel
 from swim_vla.normalization import normalizers_from_stats
 from swim_vla.policy import Policy
 from swim_vla.synthetic import SyntheticDemoDataset
-from swim_vla.train import _batch_to, collate, train
+from swim_vla.train import _batch_to, collate, make_optimizer, train
 
 from policy_helpers import tiny_config
 
@@ -80,6 +80,35 @@ def test_ema_ships_the_weight_average_and_resumes_it(tmp_path):
     # resuming a plain run with the average switched on is a config change, refused
     with pytest.raises(ValueError, match="config differs"):
         train(cfg, tmp_path / "plain", dataset=ds, steps=6, resume=True, progress=False)
+
+
+def test_the_fused_optimizer_takes_the_same_steps_as_the_plain_one():
+    """Training uses torch's fused AdamW where it has one (the CPU here does, torch >= 2.4): the same
+    algorithm, so the weights after a few steps match the per-parameter loop's to fp32 rounding."""
+    cfg = tiny_config("swim_vla", **{"train.lr": 1e-3, "train.weight_decay": 0.01})
+    ds = SyntheticDemoDataset(4, seed=0)
+    norms = normalizers_from_stats(ds.stats)
+    b = _batch_to(collate([ds[i] for i in range(4)]), torch.device("cpu"), norms)
+    weights = []
+    for fused in (True, False):
+        torch.manual_seed(0)
+        model = SwimVLAModel(cfg)
+        params = [p for p in model.parameters() if p.requires_grad]
+        opt = make_optimizer(params, cfg) if fused else torch.optim.AdamW(
+            params, lr=cfg.train.lr, betas=cfg.train.betas, weight_decay=cfg.train.weight_decay)
+        assert bool(opt.defaults.get("fused")) is fused
+        for _ in range(3):
+            torch.manual_seed(1)  # the same diffusion noise draws in both runs
+            out = model(b["images"], b["instructions"], b["tendons"], b["actions"], b["action_mask"], b["anchors"])
+            opt.zero_grad()
+            out["loss"].backward()
+            opt.step()
+        weights.append(torch.cat([p.detach().flatten() for p in params]))
+    torch.manual_seed(0)
+    init = torch.cat([p.detach().flatten() for p in SwimVLAModel(cfg).parameters() if p.requires_grad])
+    moved = (weights[1] - init).abs().max()
+    assert moved > 1e-4  # the steps did move the weights
+    assert torch.allclose(weights[0], weights[1], atol=1e-5, rtol=1e-4)
 
 
 def test_ema_decay_is_validated():
