@@ -85,7 +85,7 @@ def test_ema_ships_the_weight_average_and_resumes_it(tmp_path):
 def test_the_fused_optimizer_takes_the_same_steps_as_the_plain_one():
     """Training uses torch's fused AdamW where it has one (the CPU here does, torch >= 2.4): the same
     algorithm, so the weights after a few steps match the per-parameter loop's to fp32 rounding."""
-    cfg = tiny_config("swim_vla", **{"train.lr": 1e-3, "train.weight_decay": 0.01})
+    cfg = tiny_config("swim_vla", **{"train.lr": 1e-3, "train.weight_decay": 0.1})  # large enough that a lost decay shows
     ds = SyntheticDemoDataset(4, seed=0)
     norms = normalizers_from_stats(ds.stats)
     b = _batch_to(collate([ds[i] for i in range(4)]), torch.device("cpu"), norms)
