@@ -45,11 +45,11 @@ def main() -> None:
     pol = Policy(model, norms, {}, device=args.device)
     it = ds[0]
     for _ in range(10):
-        pol.predict(it["image"], it["instruction"], it["tendons"], seed=0, step=0)
+        pol.predict(it["image"], it["instruction"], it["tendons"], seed=0, step=0, previous_command=np.zeros(2, np.float32))
     ts = []
     for i in range(args.queries):
         t0 = time.perf_counter()
-        pol.predict(it["image"], it["instruction"], it["tendons"], seed=i, step=0)
+        pol.predict(it["image"], it["instruction"], it["tendons"], seed=i, step=0, previous_command=np.zeros(2, np.float32))
         ts.append(time.perf_counter() - t0)
     ts_ms = np.array(ts) * 1e3
     print(f"predict (1 query, {cfg.diffusion.num_inference_steps} DDIM steps): p50 {np.percentile(ts_ms, 50):.2f} ms  "

@@ -32,6 +32,7 @@ nodes:
     inputs:
       image: {source: camera/frame, queue_size: 1}
       tendons: {source: motors/tendons, queue_size: 1}
+      executed: {source: motors/executed, queue_size: 1}   # read by previous_command checkpoints
       trigger: motors/played
   - id: motors
     node: can_motor

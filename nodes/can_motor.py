@@ -234,9 +234,9 @@ def _loop(node, params: Params, driver, names: list[str]) -> None:
                 first_row_at, rows_before = now, player.played
             row, finished = player.next_row()
             sent = driver.send_torques(row)
-            if was_pending and player.emptied:
+            node.send_output("executed", Array(sent, names=names, units="N m"))  # before "played": a query
+            if was_pending and player.emptied:                                  # it triggers has this row
                 node.send_output("played", Text(f"played the last row of a {player.kind}"))
-            node.send_output("executed", Array(sent, names=names, units="N m"))
             lengths = driver.tendon_lengths()
             if lengths is not None:
                 node.send_output("tendons", Array(lengths, names=names, units="m"))

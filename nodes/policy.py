@@ -2,14 +2,16 @@
 
 Two ways to ask (both may be wired in one dataflow):
 
-* ``request`` (Record ``{"id", "image", "tendons", "previous_tendons"?, "step"?, "instruction"?}``) -> ``reply`` (Record ``{"id",
+* ``request`` (Record ``{"id", "image", "tendons", "previous_tendons"?, "step"?, "previous_command"?, "instruction"?}``) -> ``reply`` (Record ``{"id",
   "commands", "anchors", "target", "compute_ms", "extra_ms"}``): the SWIM virtual world's queries.
 * live: the newest ``image`` and ``tendons`` are kept; each ``trigger`` (e.g. the motor node's
   "chunk played" event) starts a query on them, and so does their first arrival when ``autostart``.
   The chunk goes out on ``chunk`` (Array (H, 2), kind ``command_chunk``; after ``max_queries`` the
   node finishes, which closes ``chunk``, so the motor node knows the last chunk has come).
   Checkpoints that read the episode clock get the commands played since the first chunk went out
-  (``EpisodeClock``: elapsed control steps at the frame's stamp).
+  (``EpisodeClock``: elapsed control steps at the frame's stamp); checkpoints that read the last
+  command get the motors' newest ``executed`` torques (zeros before the first): the robot holds
+  them while the policy thinks, so they are the torques in effect at the query.
 
 Every query also publishes the view it saw, its VSP anchors (diagnostics checkpoints), where it
 located the named target (checkpoints with a locator) and
@@ -45,6 +47,7 @@ SPEC = NodeSpec(
         "image": Port("live camera frame", (Image,)),
         "tendons": Port("live tendon lengths [m]", (Array,)),
         "trigger": Port("start a live query on the newest frame"),
+        "executed": Port("torques the motors sent last tick [N m] (previous_command checkpoints)", (Array,)),
     },
     outputs={
         "reply": Port("answer to a request", (Record,)),
@@ -74,6 +77,10 @@ def run(node, params: Params) -> None:
     server = PolicyServer(params.checkpoint, params.extra_latency_ms, params.seed, prepare, params.threads)
     node.logger.info("loaded %s (%s), extra latency %.0f ms", params.checkpoint, server.policy.meta.get("method"),
                      params.extra_latency_ms)
+    live = {"image", "tendons"} <= node.wired_inputs
+    if live and server.policy.reads_previous_command and "executed" not in node.wired_inputs:
+        raise ValueError(f"{params.checkpoint} reads the last command sent (previous_command): for live queries "
+                         "wire the policy node's `executed` input to the motors' `executed` output")
     node.send_output("ready", Text(f"loaded {params.checkpoint}"))
 
     def publish(ans, stamp_ns: int | None) -> None:
@@ -89,6 +96,7 @@ def run(node, params: Params) -> None:
     tendons = TendonHistory()  # the newest lengths, and those one step before (tendon_velocity checkpoints)
     image_stamp = None
     clock = EpisodeClock()  # commands played since the first live chunk (episode_clock checkpoints)
+    last_command = np.zeros(2, np.float32)  # the motors' newest executed torques (previous_command checkpoints)
     live_queries = 0
     pending = params.autostart
     for event in node:
@@ -102,7 +110,7 @@ def run(node, params: Params) -> None:
                 prev = req.get("previous_tendons")
                 ans = server.query(np.asarray(req["image"]), req.get("instruction") or params.instruction,
                                    np.asarray(req["tendons"]), None if prev is None else np.asarray(prev),
-                                   req.get("step"))
+                                   req.get("step"), req.get("previous_command"))
             except (KeyError, ValueError) as exc:  # a bad request is the requester's bug: say which
                 node.logger.error("bad request %s: %s", req.get("id"), exc)
                 node.send_output("reply", Record({"id": req.get("id"), "error": str(exc)}, schema="policy_reply"))
@@ -116,15 +124,19 @@ def run(node, params: Params) -> None:
             image, image_stamp = event.value.data, event.header.stamp_ns
         elif event.id == "tendons":
             tendons.add(event.header.stamp_ns, event.value.data)
+        elif event.id == "executed":
+            last_command = np.asarray(event.value.data, np.float32)
         elif event.id == "trigger":
             pending = True
         if pending and image is not None and tendons.newest is not None:
             pending = False
             step = clock.steps_at(image_stamp)
-            ans = server.query(image, params.instruction, tendons.newest, tendons.previous(), step)
+            ans = server.query(image, params.instruction, tendons.newest, tendons.previous(), step, last_command)
             live_queries += 1
             if server.policy.reads_episode_clock:
                 node.logger.info("live query %d at episode step %d", live_queries, step)
+            if server.policy.reads_previous_command:
+                node.logger.info("live query %d after command %.6f %.6f", live_queries, *last_command)
             node.send_output("chunk", Array(ans.commands, names=["left", "right"], units="N m", kind="command_chunk"))
             clock.started(time.time_ns())
             publish(ans, image_stamp)

@@ -58,12 +58,14 @@ class RemotePolicy:
         self.node, self.timeout, self.n = node, timeout, 0
         self.stopped = False
 
-    def predict(self, image, instruction, tendon_lengths, seed=None, previous_tendon_lengths=None, step=None):
+    def predict(self, image, instruction, tendon_lengths, seed=None, previous_tendon_lengths=None, step=None,
+                previous_command=None):
         import time
 
         self.n += 1
         self.node.send_output("request", Record({"id": self.n, "image": image, "tendons": tendon_lengths,
                                                  "previous_tendons": previous_tendon_lengths, "step": step,
+                                                 "previous_command": previous_command,
                                                  "instruction": instruction, "seed": seed}, schema="policy_request"))
         deadline = time.monotonic() + self.timeout
         while True:

@@ -9,6 +9,7 @@ episode:
     tendons      float32 (2,)           tendon lengths at that frame
     prev_tendons float32 (2,)           tendon lengths one step earlier (= tendons at step 0)
     step         int                    commands executed before that frame (the episode clock)
+    prev_command float32 (2,)           the command executed just before that frame (zeros at step 0)
     anchors      float32 (4, 2)         body anchors in normalised image coords of that frame
     actions      float32 (H, 2)         commands t .. t+H-1; past the episode end the last
                                         command is repeated
@@ -160,6 +161,8 @@ class DemoDataset:
             "tendons": self._tendons[ep][t].copy(),
             "prev_tendons": self._tendons[ep][max(t - 1, 0)].copy(),  # at rest before the first step
             "step": t,  # commands executed before this frame (the episode clock)
+            "prev_command": (self._commands[ep][t - 1].copy() if t else
+                             np.zeros(self._commands[ep].shape[1], np.float32)),  # nothing sent yet
             "anchors": self._anchors[ep][t].copy(),
             "actions": actions,
             "action_mask": mask,

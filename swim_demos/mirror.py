@@ -65,6 +65,8 @@ def mirror_sample(item: dict[str, Any]) -> dict[str, Any]:
     out["tendons"] = item["tendons"][::-1].copy()
     if "prev_tendons" in item:
         out["prev_tendons"] = item["prev_tendons"][::-1].copy()
+    if "prev_command" in item:
+        out["prev_command"] = item["prev_command"][::-1].copy()
     out["actions"] = item["actions"][:, ::-1].copy()
     anchors = item["anchors"].copy()
     anchors[:, 0] = 1.0 - anchors[:, 0]

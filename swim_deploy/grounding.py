@@ -33,6 +33,8 @@ from swim_demos.mirror import mirror_instruction
 SIDE_DEADBAND = 1e-3
 #: objects closer than this to the robot's axis (m) are on neither side
 AXIS_BAND = 0.02
+#: The first chunk is asked for at reset: nothing sent yet (what previous_command checkpoints read).
+AT_REST = np.zeros(2, np.float32)
 
 
 @dataclass
@@ -90,7 +92,7 @@ def diagnose(policy_dir: str | Path, tasks: tuple[str, ...] = ("packing", "reach
     rows = []
     for spec in tqdm(specs, desc="grounding", disable=not progress, unit="cond"):
         obs = env.reset(spec)
-        first = policy.predict(obs.image, spec.instruction, obs.tendon_lengths, seed=seed, step=0).commands
+        first = policy.predict(obs.image, spec.instruction, obs.tendon_lengths, seed=seed, step=0, previous_command=AT_REST).commands
         success, seq_side = outcomes.get(spec.condition_id, (None, None))
         row = GroundingRow(spec.condition_id, spec.task.value, spec.instruction, wanted_side(spec), chunk_side(first),
                            success=success, sequence_side=seq_side)
@@ -98,7 +100,7 @@ def diagnose(policy_dir: str | Path, tasks: tuple[str, ...] = ("packing", "reach
             row.start_bend = int(np.sign(sum(spec.robot.reset_joints)))
             flipped = mirror_instruction(spec.instruction)
             if flipped != spec.instruction:
-                renamed = policy.predict(obs.image, flipped, obs.tendon_lengths, seed=seed, step=0).commands
+                renamed = policy.predict(obs.image, flipped, obs.tendon_lengths, seed=seed, step=0, previous_command=AT_REST).commands
                 row.renamed_to, row.renamed_chosen = ("right" if row.wanted > 0 else "left"), chunk_side(renamed)
         tgt = spec.target
         if tgt is not None:
@@ -116,7 +118,7 @@ def diagnose(policy_dir: str | Path, tasks: tuple[str, ...] = ("packing", "reach
             if others and tgt.name in spec.instruction:
                 other = max(others, key=lambda o: abs(o.y))
                 text = spec.instruction.replace(tgt.name, other.name)
-                renamed = policy.predict(obs.image, text, obs.tendon_lengths, seed=seed, step=0).commands
+                renamed = policy.predict(obs.image, text, obs.tendon_lengths, seed=seed, step=0, previous_command=AT_REST).commands
                 row.renamed_to, row.renamed_chosen = other.name, chunk_side(renamed)
         rows.append(row)
     env.close()

@@ -73,17 +73,20 @@ class PolicyServer:
         self.shape = tuple(self.policy.cfg.image_shape)
 
     def query(self, image: np.ndarray, instruction: str, tendon_lengths: np.ndarray,
-              previous_tendon_lengths: np.ndarray | None = None, step: int | None = None) -> Answer:
+              previous_tendon_lengths: np.ndarray | None = None, step: int | None = None,
+              previous_command: np.ndarray | None = None) -> Answer:
         """Answer one query; raises ``swim_vla.policy.PolicyInputError`` naming a bad input.
         ``previous_tendon_lengths``: one 0.1 s step earlier (read by tendon_velocity checkpoints);
-        ``step``: commands executed since the episode began (read by episode_clock checkpoints)."""
+        ``step``: commands executed since the episode began (read by episode_clock checkpoints);
+        ``previous_command``: the last torques sent (read by previous_command checkpoints)."""
         t0 = time.perf_counter()
         view = image
         if self.prepare is not None and tuple(image.shape) != self.shape:
             view = self.prepare(image)
         prev = None if previous_tendon_lengths is None else np.asarray(previous_tendon_lengths, dtype=np.float32)
         out = self.policy.predict(view, instruction, np.asarray(tendon_lengths, dtype=np.float32),
-                                  seed=self.seed + self.queries, previous_tendon_lengths=prev, step=step)
+                                  seed=self.seed + self.queries, previous_tendon_lengths=prev, step=step,
+                                  previous_command=previous_command)
         self.queries += 1
         compute = (time.perf_counter() - t0) * 1000
         t1 = time.perf_counter()

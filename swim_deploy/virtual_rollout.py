@@ -34,9 +34,11 @@ class ChunkPolicy(Protocol):
     """What the rollout needs from a policy (``swim_vla.Policy`` satisfies it)."""
 
     def predict(self, image: np.ndarray, instruction: str, tendon_lengths: np.ndarray, seed: int | None = None,
-                previous_tendon_lengths: np.ndarray | None = None, step: int | None = None):
+                previous_tendon_lengths: np.ndarray | None = None, step: int | None = None,
+                previous_command: np.ndarray | None = None):
         """``previous_tendon_lengths``: one 0.1 s step before ``tendon_lengths`` (None at rest);
-        ``step``: the commands executed since the episode began (the episode clock)."""
+        ``step``: the commands executed since the episode began (the episode clock);
+        ``previous_command``: the last command executed (zeros before the first)."""
 
 
 @dataclass
@@ -96,7 +98,8 @@ def _rollout(policy: ChunkPolicy, spec: SceneSpec, env: SpiRobEnv, execute_steps
     while len(executed) < max_steps:
         t0 = time.perf_counter()
         out = policy.predict(obs.image, spec.instruction, obs.tendon_lengths, seed=seed + queries,
-                             previous_tendon_lengths=previous, step=len(executed))
+                             previous_tendon_lengths=previous, step=len(executed),
+                             previous_command=executed[-1] if executed else np.zeros(2, np.float32))
         policy_s += time.perf_counter() - t0
         queries += 1
         if getattr(out, "anchors", None) is not None:

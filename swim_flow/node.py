@@ -299,6 +299,11 @@ class Node:
         self.stats_out[port] += 1
 
     @property
+    def wired_inputs(self) -> frozenset[str]:
+        """The input ports this dataflow connects (a node can refuse to run without one it needs)."""
+        return frozenset(self._inputs)
+
+    @property
     def zenoh_endpoints(self) -> list[str]:
         """Endpoints this run's processes connect to (the launcher's hub first).
 

@@ -200,6 +200,12 @@ class SwimVLAConfig:
     # re-queries; every deployment knows how many commands it sent. Measured: it removes wrap-0
     # failures but not failures (docs/policy.md, "A fifth lever: the episode clock"; not adopted).
     episode_clock: bool = False
+    # Also feed the last command sent (zero before the first): the torque the body is under when
+    # the frame is taken. Why: the demonstrations are ramps and holds, and at the expert's own states
+    # the shipped head's first command is 17 mN m from the expert's (holding the last one: 4), low
+    # where the expert pulls hard, so every chunk restarts below where the last one left off
+    # (docs/policy.md, "A seventh lever"). Every deployment knows what it sent.
+    previous_command: bool = False
     image_shape: tuple[int, int, int] = (256, 256, 3)
     vision: VisionConfig = field(default_factory=VisionConfig)
     text: TextConfig = field(default_factory=TextConfig)
@@ -227,9 +233,10 @@ class SwimVLAConfig:
 
     @property
     def proprio_input_dim(self) -> int:
-        """Width of the proprio token's input: the lengths, their change with tendon_velocity, and
-        the episode clock with episode_clock."""
-        return self.proprio_dim * (2 if self.tendon_velocity else 1) + (1 if self.episode_clock else 0)
+        """Width of the proprio token's input: the lengths, their change with tendon_velocity, the
+        episode clock with episode_clock, and the last command with previous_command."""
+        return (self.proprio_dim * (2 if self.tendon_velocity else 1) + (1 if self.episode_clock else 0)
+                + (self.action_dim if self.previous_command else 0))
 
     @property
     def use_vsp(self) -> bool:

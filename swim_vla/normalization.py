@@ -108,10 +108,12 @@ def clock_feature(steps: Any) -> torch.Tensor:
 
 
 def proprio_input(norms: Mapping[str, Normalizer], tendons: Any, previous: Any = None,
-                  velocity: bool = False, steps: Any = None) -> torch.Tensor:
+                  velocity: bool = False, steps: Any = None, last_command: Any = None) -> torch.Tensor:
     """What the proprio token reads: normalised lengths; with ``velocity`` their normalised change
     since ``previous`` (the lengths one step earlier; None: at rest); with ``steps`` (commands
-    executed so far, one per row) the episode clock. Training and the Policy both build it here."""
+    executed so far, one per row) the episode clock; with ``last_command`` (the command sent before
+    the frame, zeros before the first) that command, normalised as commands are. Training and the
+    Policy both build it here."""
     t = torch.as_tensor(tendons, dtype=torch.float32)
     parts = [norms["tendons"].normalize(t)]
     if velocity:
@@ -119,4 +121,6 @@ def proprio_input(norms: Mapping[str, Normalizer], tendons: Any, previous: Any =
         parts.append(norms["tendon_deltas"].normalize(t - p))
     if steps is not None:
         parts.append(clock_feature(steps).reshape(*t.shape[:-1], 1))
+    if last_command is not None:
+        parts.append(norms["commands"].normalize(torch.as_tensor(last_command, dtype=torch.float32)))
     return torch.cat(parts, dim=-1) if len(parts) > 1 else parts[0]

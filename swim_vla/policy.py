@@ -105,13 +105,29 @@ class Policy:
         return ten.reshape(B, -1)
 
     def _tensors(self, image: np.ndarray, ten: np.ndarray, previous: Optional[np.ndarray] = None,
-                 step: Any = None) -> tuple[torch.Tensor, torch.Tensor]:
+                 step: Any = None, previous_command: Any = None, batched: bool = False
+                 ) -> tuple[torch.Tensor, torch.Tensor]:
         """Checked inputs -> (uint8 image tensor, the proprio token's input) on the policy's device."""
         img_t = torch.from_numpy(np.require(image, requirements=["C", "W"])).to(self.device)
         steps = self._steps(step, image.shape[0]) if self.cfg.episode_clock else None
+        last = None
+        if self.cfg.previous_command:
+            if previous_command is None:
+                raise PolicyInputError("this checkpoint reads the last command sent (previous_command): pass "
+                                       "previous_command, zeros before the first command")
+            last = self._command_array(previous_command, image.shape[0], batched)
         ten_n = proprio_input(self.normalizers, np.array(ten), previous, self.cfg.tendon_velocity,
-                              steps).to(self.device)
+                              steps, last).to(self.device)
         return img_t, ten_n
+
+    def _command_array(self, command: Any, B: int, batched: bool) -> np.ndarray:
+        cmd = np.asarray(command, dtype=np.float32)
+        want = (B, self.cfg.action_dim) if batched else (self.cfg.action_dim,)
+        if cmd.shape != want:
+            raise PolicyInputError(f"previous_command shape must be {want}, got {cmd.shape}")
+        if not np.isfinite(cmd).all():
+            raise PolicyInputError(f"previous_command contains NaN/Inf: {cmd.tolist()}")
+        return cmd.reshape(B, -1)
 
     def _steps(self, step: Any, B: int) -> np.ndarray:
         """The episode clock's input, checked: one count >= 0 of executed commands per observation."""
@@ -131,6 +147,11 @@ class Policy:
         return bool(self.cfg.episode_clock)
 
     @property
+    def reads_previous_command(self) -> bool:
+        """Whether the checkpoint reads the last command sent (``previous_command`` in ``predict``)."""
+        return bool(self.cfg.previous_command)
+
+    @property
     def reads_tendon_change(self) -> bool:
         """Whether the checkpoint reads the tendons' change over the last step (``previous_tendon_lengths``)."""
         return bool(self.cfg.tendon_velocity)
@@ -138,19 +159,22 @@ class Policy:
     # ------------------------------------------------------------------ predict
     @torch.no_grad()
     def predict(self, image: Any, instruction: str | Sequence[str], tendon_lengths: Any, seed: Optional[int] = None,
-                return_anchors: bool = True, previous_tendon_lengths: Any = None, step: Any = None) -> PolicyOutput:
+                return_anchors: bool = True, previous_tendon_lengths: Any = None, step: Any = None,
+                previous_command: Any = None) -> PolicyOutput:
         """Predict an H-step command chunk (with ``return_anchors``, also the VSP anchors and the
         located target where the checkpoint has them). ``seed=None`` uses the policy's default seed, so a
         query is reproducible; pass different seeds to draw different diffusion samples.
         ``previous_tendon_lengths``: the lengths one 0.1 s step before ``tendon_lengths``, read by
         ``tendon_velocity`` checkpoints (None: the body is at rest); others ignore it. ``step``: the
-        commands executed since the episode began, read (and required) by ``episode_clock`` checkpoints."""
+        commands executed since the episode began, read (and required) by ``episode_clock`` checkpoints.
+        ``previous_command``: the command sent just before the frame (zeros before the first), read
+        (and required) by ``previous_command`` checkpoints."""
         image, instr, ten, batched = self._check(image, instruction, tendon_lengths)
         prev = None
         if previous_tendon_lengths is not None:
             prev = self._tendon_array(previous_tendon_lengths, "previous_tendon_lengths", image.shape[0], batched)
         g = torch.Generator().manual_seed(self.default_seed if seed is None else int(seed))
-        img_t, ten_n = self._tensors(image, ten, prev, step)
+        img_t, ten_n = self._tensors(image, ten, prev, step, previous_command, batched)
         a_n, anchors, target = self.model.predict_normalized(img_t, instr, ten_n, g, with_anchors=return_anchors)
         cmds = self.normalizers["commands"].unnormalize(a_n.cpu()).numpy().astype(np.float32)
         if not np.isfinite(cmds).all():
@@ -167,12 +191,13 @@ class Policy:
     def locate(self, image: Any, instruction: str, tendon_lengths: Any, step: int = 0) -> Optional[np.ndarray]:
         """Where the policy thinks the named target is: (u, v) in normalised image coordinates, from
         the locator's keypoint 0 or the grounding head; None when the checkpoint has neither.
-        ``step``: the episode clock, for checkpoints that read it (default: the episode's start)."""
+        ``step``: the episode clock, for checkpoints that read it (default: the episode's start; the
+        last command, for checkpoints that read it, is then none)."""
         if not self.can_locate:
             return None
         image, instr, ten, batched = self._check(image, instruction, tendon_lengths)
         if batched:
             raise PolicyInputError("locate takes one observation, not a batch")
-        img_t, ten_n = self._tensors(image, ten, step=step)
+        img_t, ten_n = self._tensors(image, ten, step=step, previous_command=np.zeros(self.cfg.action_dim))
         h, _, kp = self.model.encode_all(img_t, instr, ten_n)
         return self.model.located_target(h, kp)[0].cpu().numpy()

@@ -51,6 +51,8 @@ def collate(items: list[dict]) -> dict[str, Any]:
     }
     if all("prev_tendons" in it for it in items):  # the lengths one step earlier (tendon_velocity)
         out["prev_tendons"] = torch.from_numpy(np.stack([it["prev_tendons"] for it in items]).astype(np.float32))
+    if all("prev_command" in it for it in items):  # the command sent before the frame (previous_command)
+        out["prev_command"] = torch.from_numpy(np.stack([it["prev_command"] for it in items]).astype(np.float32))
     if all("step" in it for it in items):  # commands executed before the sample (episode_clock)
         out["step"] = torch.tensor([int(it["step"]) for it in items], dtype=torch.long)
     if all("target_uv" in it for it in items):
@@ -109,18 +111,21 @@ def latest_checkpoint(out_dir: Path) -> Optional[Path]:
 
 
 def _batch_to(batch: dict, device: torch.device, norms, shift_px: int = 0,
-              generator: Optional[torch.Generator] = None, clock: bool = False) -> dict:
+              generator: Optional[torch.Generator] = None, clock: bool = False, last_command: bool = False) -> dict:
     if "tendon_deltas" in norms and "prev_tendons" not in batch:
         raise ConfigError("tendon_velocity: the dataset's samples carry no prev_tendons")
     if clock and "step" not in batch:
         raise ConfigError("episode_clock: the dataset's samples carry no step")
+    if last_command and "prev_command" not in batch:
+        raise ConfigError("previous_command: the dataset's samples carry no prev_command")
     images, (anchors, target) = random_shift(batch["image"], shift_px, generator,
                                              (batch["anchors"], batch.get("target_uv")))
     return {
         "images": images.to(device, non_blocking=True),
         "instructions": batch["instruction"],
         "tendons": proprio_input(norms, batch["tendons"], batch.get("prev_tendons"),
-                                 "tendon_deltas" in norms, batch["step"] if clock else None).to(device),
+                                 "tendon_deltas" in norms, batch["step"] if clock else None,
+                                 batch["prev_command"] if last_command else None).to(device),
         "actions": norms["commands"].normalize(batch["actions"]).to(device),
         "action_mask": batch["action_mask"].to(device),
         "anchors": anchors.to(device),
@@ -245,7 +250,8 @@ def train(cfg: SwimVLAConfig, out_dir: str | Path, dataset: Any = None, data_dir
         for batch in loader:
             if step >= total:
                 break
-            b = _batch_to(batch, dev, norms, cfg.train.augment.shift_px, aug_gen, cfg.episode_clock)
+            b = _batch_to(batch, dev, norms, cfg.train.augment.shift_px, aug_gen, cfg.episode_clock,
+                          cfg.previous_command)
             with torch.autocast(device_type=dev.type, dtype=torch.bfloat16, enabled=bf16):
                 out = net(b["images"], b["instructions"], b["tendons"], b["actions"], b["action_mask"], b["anchors"],
                           b["target_uv"])

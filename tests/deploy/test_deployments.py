@@ -63,6 +63,17 @@ def clock_checkpoint(checkpoint) -> Path:
     return Path(res["policy"])
 
 
+@pytest.fixture(scope="module")
+def last_command_checkpoint(checkpoint) -> Path:
+    """The same, reading the last command sent (trained on the same demonstrations)."""
+    from swim_vla.train import train
+
+    root = checkpoint.parents[1]
+    res = train(tiny_config("swim_vla", previous_command=True, **{"train.batch_size": 4}), root / "last_command_run",
+                data_dir=root / "demos", steps=3, progress=False)
+    return Path(res["policy"])
+
+
 @pytest.fixture
 def rig():
     with rig_process("grasping", CONDITION, fps=15, placement_seed=CONDITION) as r:
@@ -177,6 +188,35 @@ def test_both_deployments_give_a_clock_checkpoint_the_commands_played_so_far(rig
     steps = [int(line.rsplit(" ", 1)[1]) for line in run.text.splitlines() if "at episode step" in line]
     assert len(steps) == 3 and steps[0] == 0, run.text
     assert all(6 <= b - a <= 14 for a, b in zip(steps, steps[1:])), steps  # one chunk of 8 played between
+
+
+@pytest.mark.slow
+def test_both_deployments_give_a_last_command_checkpoint_the_torques_sent(rig, last_command_checkpoint, tmp_path):
+    # SWIM: each request carries the virtual rollout's last executed command (one without is refused)
+    run = Run(_flow(tmp_path, "swim", rig, last_command_checkpoint, virtual_world={"max_steps": 16}), tmp_path)
+    assert run.wait() == 0, run.text
+    assert topic_counts(run.rrd)["policy/reply"] == 2
+    # direct: the policy node reads the motors' executed torques, the ones in effect at the query
+    (tmp_path / "direct").mkdir()
+    run = Run(_flow(tmp_path / "direct", "direct", rig, last_command_checkpoint, policy={"max_queries": 3}),
+              tmp_path / "direct")
+    assert run.wait() == 0, run.text
+    seen = [np.array(line.split()[-2:], float) for line in run.text.splitlines() if "after command" in line]
+    assert len(seen) == 3, run.text
+    np.testing.assert_array_equal(seen[0], [0.0, 0.0])  # before the first chunk nothing was sent
+    from swim_deploy.compare import _tensor
+
+    chunks = [_tensor(v) for _, v in rows(run.rrd, "policy/chunk", "Tensor:data")]
+    for k in (1, 2):  # the 8th row of the chunk before, as the motors clamped and sent it
+        np.testing.assert_allclose(seen[k], np.clip(chunks[k - 1][7], 0.0, 0.15), atol=1e-6)
+    # a direct flow that does not wire the motors' torques to such a checkpoint is refused at start
+    flow = yaml.safe_load(_flow(tmp_path / "direct", "direct", rig, last_command_checkpoint).read_text())
+    next(n for n in flow["nodes"] if n["id"] == "policy")["inputs"].pop("executed")
+    (tmp_path / "unwired").mkdir()
+    (tmp_path / "unwired" / "direct.yaml").write_text(yaml.safe_dump(flow, sort_keys=False))
+    run = Run(tmp_path / "unwired" / "direct.yaml", tmp_path / "unwired")
+    assert run.wait() != 0
+    assert "wire the policy node's `executed` input" in run.text, run.text
 
 
 @pytest.mark.slow

@@ -21,11 +21,14 @@ class RampPolicy:
         self.queries: list[tuple[np.ndarray, str, np.ndarray]] = []
         self.previous: list[np.ndarray | None] = []
         self.steps: list[int | None] = []
+        self.last_commands: list[np.ndarray] = []
 
-    def predict(self, image, instruction, tendon_lengths, seed=None, previous_tendon_lengths=None, step=None):
+    def predict(self, image, instruction, tendon_lengths, seed=None, previous_tendon_lengths=None, step=None,
+                previous_command=None):
         self.queries.append((image.copy(), instruction, np.array(tendon_lengths)))
         self.previous.append(None if previous_tendon_lengths is None else np.array(previous_tendon_lengths))
         self.steps.append(step)
+        self.last_commands.append(np.array(previous_command))
         k = len(self.queries)
         chunk = np.zeros((self.horizon, 2), np.float32)
         chunk[:, self.side] = self.peak * np.minimum(1.0, (8 * (k - 1) + np.arange(self.horizon)) / 40)
@@ -81,6 +84,16 @@ def test_each_query_gets_the_commands_executed_before_it_as_the_episode_clock(en
     assert policy.steps == [0, 5, 10, 15]  # the last query's chunk is cut to the 2 steps left
 
 
+def test_each_query_gets_the_last_command_executed_before_it(env):
+    spec = sample_conditions(Task.PACKING, "test", n=1)[0]
+    policy = RampPolicy(side=0, peak=0.12)
+    res = virtual_rollout(policy, spec, env, execute_steps=5, max_steps=17, stop_on_success=False)
+    np.testing.assert_array_equal(policy.last_commands[0], [0.0, 0.0])  # nothing sent yet
+    for k in (1, 2, 3):
+        np.testing.assert_array_equal(policy.last_commands[k], res.commands[5 * k - 1])
+    assert policy.last_commands[3][0] > policy.last_commands[1][0] > 0  # the ramp, as it was sent
+
+
 def test_wrong_side_fails_and_runs_to_max_steps(env):
     spec = next(s for s in sample_conditions(Task.PACKING, "test", n=6) if s.direction.value == "left")
     res = virtual_rollout(RampPolicy(side=1, peak=0.12), spec, env, execute_steps=8, max_steps=30)
@@ -120,10 +133,12 @@ class SeededPolicy(RampPolicy):
         super().__init__(side=0, peak=0.12)
         self.good, self.seeds = good, []
 
-    def predict(self, image, instruction, tendon_lengths, seed=None, previous_tendon_lengths=None, step=None):
+    def predict(self, image, instruction, tendon_lengths, seed=None, previous_tendon_lengths=None, step=None,
+                previous_command=None):
         self.seeds.append(seed)
         self.side = 0 if seed >= self.good * TRY_SEED_STRIDE else 1
-        return super().predict(image, instruction, tendon_lengths, seed, previous_tendon_lengths, step)
+        return super().predict(image, instruction, tendon_lengths, seed, previous_tendon_lengths, step,
+                               previous_command)
 
 
 def test_replanning_sends_the_first_try_that_succeeds_virtually(env):

@@ -194,3 +194,37 @@ def test_episode_clock_reads_the_commands_executed_so_far(packing_dataset, tmp_p
     assert not plain.reads_episode_clock
     np.testing.assert_array_equal(plain.predict(it["image"], it["instruction"], it["tendons"], seed=1, step=0).commands,
                                   plain.predict(it["image"], it["instruction"], it["tendons"], seed=1, step=60).commands)
+
+
+def test_previous_command_reads_the_command_sent_before_the_frame(packing_dataset, tmp_path):
+    from swim_demos.dataset import DemoDataset
+    from swim_demos.mirror import mirror_sample
+    from swim_vla.policy import Policy, PolicyInputError
+    from swim_vla.train import train
+
+    ds = DemoDataset(packing_dataset)
+    for i in (0, 5, len(ds) - 1):
+        ep, t = ds.locate(i)
+        want = ds.episode_arrays(ep)["commands"][t - 1] if t else np.zeros(2)
+        np.testing.assert_array_equal(ds[i]["prev_command"], want)
+    np.testing.assert_array_equal(ds[0]["prev_command"], [0.0, 0.0])  # nothing sent before an episode
+    assert ds[5]["prev_command"].any()
+    np.testing.assert_array_equal(mirror_sample(ds[5])["prev_command"], ds[5]["prev_command"][::-1])  # drives swap
+
+    res = train(tiny_config("swim_vla", previous_command=True, **{"train.batch_size": 4, "locator.enabled": True}),
+                tmp_path / "run",
+                data_dir=packing_dataset, steps=3, progress=False)
+    policy = Policy.load(res["policy"])
+    assert policy.reads_previous_command and policy.cfg.proprio_input_dim == 4
+    it = ds[5]
+    rest = policy.predict(it["image"], it["instruction"], it["tendons"], seed=1, previous_command=[0.0, 0.0]).commands
+    pulling = policy.predict(it["image"], it["instruction"], it["tendons"], seed=1,
+                             previous_command=[0.12, 0.0]).commands
+    assert not np.allclose(rest, pulling)  # the last command is read
+    with pytest.raises(PolicyInputError, match="reads the last command sent"):
+        policy.predict(it["image"], it["instruction"], it["tendons"])
+    with pytest.raises(PolicyInputError, match=r"previous_command shape must be \(2,\)"):
+        policy.predict(it["image"], it["instruction"], it["tendons"], previous_command=[0.1])
+    with pytest.raises(PolicyInputError, match="NaN"):
+        policy.predict(it["image"], it["instruction"], it["tendons"], previous_command=[0.1, float("nan")])
+    assert policy.locate(it["image"], it["instruction"], it["tendons"]) is not None  # locate needs none
