@@ -28,12 +28,15 @@ def main() -> None:
 
     from swim_vla.configuration_swim_vla import SwimVLAConfig
     from swim_vla.modeling_swim_vla import SwimVLAModel
-    from swim_vla.normalization import normalizers_from_stats
+    from swim_vla.normalization import normalizers_from_stats, proprio_input
     from swim_vla.policy import Policy
     from swim_vla.synthetic import SyntheticDemoDataset
     from swim_vla.train import _batch_to, collate, make_optimizer
 
     cfg = SwimVLAConfig.from_yaml(args.config)
+    if cfg.tendon_velocity:  # its change normaliser comes from a real dataset's tendon series
+        raise SystemExit(f"{args.config}: tendon_velocity configs are not measured here (the synthetic "
+                         "dataset has no tendon series to normalise the change by)")
     ds = SyntheticDemoDataset(max(16, args.batch), seed=0)
     norms = normalizers_from_stats(ds.stats)
     torch.manual_seed(0)
@@ -56,7 +59,8 @@ def main() -> None:
           f"p99 {np.percentile(ts_ms, 99):.2f} ms  mean {ts_ms.mean():.2f} ms  (target p50 <= 25 ms)")
     with torch.no_grad():
         img = torch.from_numpy(it["image"][None])
-        ten = norms["tendons"].normalize(torch.from_numpy(it["tendons"][None]))
+        ten = proprio_input(norms, it["tendons"][None], None, False, [0] if cfg.episode_clock else None,
+                            np.zeros((1, 2), np.float32) if cfg.previous_command else None)
         enc = []
         for _ in range(50):
             t0 = time.perf_counter()
@@ -66,7 +70,8 @@ def main() -> None:
 
     model.train()
     dev = torch.device(args.device)
-    b = _batch_to(collate([ds[i] for i in range(args.batch)]), dev, norms)
+    items = [dict(ds[i], step=0, prev_command=np.zeros(2, np.float32)) for i in range(args.batch)]
+    b = _batch_to(collate(items), dev, norms, clock=cfg.episode_clock, last_command=cfg.previous_command)
     opt = make_optimizer([p for p in model.parameters() if p.requires_grad], cfg)  # what training uses
     for bf16 in (False, True):
         times = []

@@ -66,7 +66,7 @@ def run(node, params: Params) -> None:
 
     import numpy as np
 
-    from swim_deploy.policy_server import EpisodeClock, PolicyServer, TendonHistory, answer_points
+    from swim_deploy.policy_server import EpisodeClock, LastCommand, PolicyServer, TendonHistory, answer_points
 
     prepare = None
     if params.calibration:
@@ -96,9 +96,10 @@ def run(node, params: Params) -> None:
     tendons = TendonHistory()  # the newest lengths, and those one step before (tendon_velocity checkpoints)
     image_stamp = None
     clock = EpisodeClock()  # commands played since the first live chunk (episode_clock checkpoints)
-    last_command = np.zeros(2, np.float32)  # the motors' newest executed torques (previous_command checkpoints)
+    last = LastCommand()  # the motors' newest executed torques (previous_command checkpoints)
+    wait_last = server.policy.reads_previous_command
     live_queries = 0
-    pending = params.autostart
+    pending, trigger_ns = params.autostart, None
     for event in node:
         if event.type != "INPUT":
             if event.type == "UPSTREAM_FAILED":
@@ -125,18 +126,18 @@ def run(node, params: Params) -> None:
         elif event.id == "tendons":
             tendons.add(event.header.stamp_ns, event.value.data)
         elif event.id == "executed":
-            last_command = np.asarray(event.value.data, np.float32)
+            last.add(event.header.stamp_ns, event.value.data)
         elif event.id == "trigger":
-            pending = True
-        if pending and image is not None and tendons.newest is not None:
+            pending, trigger_ns = True, event.header.stamp_ns
+        if pending and image is not None and tendons.newest is not None and (not wait_last or last.current_at(trigger_ns)):
             pending = False
             step = clock.steps_at(image_stamp)
-            ans = server.query(image, params.instruction, tendons.newest, tendons.previous(), step, last_command)
+            ans = server.query(image, params.instruction, tendons.newest, tendons.previous(), step, last.value)
             live_queries += 1
             if server.policy.reads_episode_clock:
                 node.logger.info("live query %d at episode step %d", live_queries, step)
             if server.policy.reads_previous_command:
-                node.logger.info("live query %d after command %.6f %.6f", live_queries, *last_command)
+                node.logger.info("live query %d after command %.6f %.6f", live_queries, *last.value)
             node.send_output("chunk", Array(ans.commands, names=["left", "right"], units="N m", kind="command_chunk"))
             clock.started(time.time_ns())
             publish(ans, image_stamp)

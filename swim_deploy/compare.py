@@ -86,7 +86,7 @@ class Run:
         Message i (at c_i, rows C_i) is played from the first tick after c_i that sent C_i's first
         row (a tick stamped just after c_i may have chosen its row before the message was in), else
         from the first tick after c_i; until the first played/done event at or after c_i (``played``
-        goes out in the same tick just before its ``executed``: half a tick of slack), or until the
+        goes out in the same tick just after its ``executed``: half a tick of slack), or until the
         next message replaces it.
         """
         out: list[np.ndarray] = []

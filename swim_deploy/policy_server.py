@@ -121,6 +121,28 @@ class EpisodeClock:
         return max(0, int(round((int(stamp_ns) - self.start_ns) / 1e9 / CONTROL_STEP_S)))
 
 
+class LastCommand:
+    """The torques the motors sent last (``previous_command`` checkpoints), from their ``executed``
+    messages: zeros before the first. The motors hold the last row of a chunk until the next one
+    arrives, so at a query it is the torque in effect, as the virtual rollout's last executed
+    command is. A query triggered by the tick that played a chunk's last row waits for that tick's
+    ``executed`` (the two travel on different topics, so their order on arrival is not guaranteed)."""
+
+    def __init__(self, action_dim: int = 2) -> None:
+        self.value = np.zeros(action_dim, np.float32)
+        self.stamp_ns: int | None = None
+
+    def add(self, stamp_ns: int, torques) -> None:
+        self.value, self.stamp_ns = np.asarray(torques, np.float32), int(stamp_ns)
+
+    def current_at(self, trigger_ns: int | None) -> bool:
+        """Whether the newest torques are those of the tick stamped ``trigger_ns`` or later (within half a
+        control step); True without a trigger stamp (a query on the first frames)."""
+        if trigger_ns is None:
+            return True
+        return self.stamp_ns is not None and self.stamp_ns >= int(trigger_ns) - int(CONTROL_STEP_S * 1e9 / 2)
+
+
 class TendonHistory:
     """The live tendon readings a query needs: the newest, and the lengths one control step
     before it, interpolated from the two newest readings so that any reading rate works (the

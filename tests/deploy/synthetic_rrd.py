@@ -125,11 +125,11 @@ def write_run(path: str | Path, kind: str = "swim", *, start_ns: int = 1_800_000
             played += 1
             first_row_at = first_row_at if first_row_at is not None else t
             last_cmd_ns = t
-        if was_pending and not pending:
-            at(t - MS, "motors/played")
-            rec.log("/motors/played", rr.TextLog("played the last row"))
         at(t, "motors/executed")
         rec.log("/motors/executed", rr.Scalars(held.astype(np.float64)))
+        if was_pending and not pending:  # the motor node sends it just after the tick's executed
+            at(t + MS, "motors/played")
+            rec.log("/motors/played", rr.TextLog("played the last row"))
         if was_pending and not pending and ci == len(commands) and done_at is None:
             done_at = t + MS
             at(done_at, "motors/done")

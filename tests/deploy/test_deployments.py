@@ -196,6 +196,11 @@ def test_both_deployments_give_a_last_command_checkpoint_the_torques_sent(rig, l
     run = Run(_flow(tmp_path, "swim", rig, last_command_checkpoint, virtual_world={"max_steps": 16}), tmp_path)
     assert run.wait() == 0, run.text
     assert topic_counts(run.rrd)["policy/reply"] == 2
+    sent = [json.loads(v[0])["previous_command"] for _, v in rows(run.rrd, "virtual_world/request", "TextDocument:text")]
+    U = [v for _, v in rows(run.rrd, "virtual_world/executed", "Scalars:scalars")]
+    assert len(sent) == 2 and len(U) == 16
+    np.testing.assert_array_equal(sent[0], [0.0, 0.0])
+    np.testing.assert_allclose(sent[1], U[7], atol=1e-6)  # the last command of the first chunk
     # direct: the policy node reads the motors' executed torques, the ones in effect at the query
     (tmp_path / "direct").mkdir()
     run = Run(_flow(tmp_path / "direct", "direct", rig, last_command_checkpoint, policy={"max_queries": 3}),

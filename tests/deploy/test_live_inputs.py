@@ -1,11 +1,11 @@
 """Live policy inputs: the lengths one control step before the newest reading (at any reading
-rate), and the episode clock (commands played since the first chunk went out)."""
+rate), the episode clock (commands played since the first chunk went out) and the last torques sent."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from swim_deploy.policy_server import CONTROL_STEP_S, EpisodeClock, TendonHistory
+from swim_deploy.policy_server import CONTROL_STEP_S, EpisodeClock, LastCommand, TendonHistory
 
 
 def test_previous_is_one_control_step_back_whatever_the_reading_rate():
@@ -40,3 +40,19 @@ def test_the_episode_clock_counts_control_steps_since_the_first_chunk():
     assert clock.steps_at(t0 + 8 * step_ns + step_ns // 3) == 8  # to the nearest command
     assert clock.steps_at(t0 + 12 * step_ns - step_ns // 3) == 12
     assert clock.steps_at(t0 - step_ns) == 0  # a frame from before the first chunk
+
+
+def test_the_last_command_is_zero_until_sent_and_a_query_waits_for_its_tick():
+    last = LastCommand()
+    np.testing.assert_array_equal(last.value, [0.0, 0.0])
+    assert last.current_at(None)  # the first query, on the first frames: nothing sent, nothing to wait for
+    step_ns = int(CONTROL_STEP_S * 1e9)
+    tick = 7_000_000_000
+    assert not last.current_at(tick)  # no torques in yet
+    last.add(tick - step_ns, [0.05, 0.0])  # the tick before the one that played the chunk's last row
+    assert not last.current_at(tick)  # "played" of tick came first: wait for its executed
+    last.add(tick - 1000, [0.06, 0.0])  # that tick's torques (sent just before its "played")
+    assert last.current_at(tick)
+    np.testing.assert_array_equal(last.value, np.float32([0.06, 0.0]))
+    last.add(tick + step_ns, [0.06, 0.0])  # held while the policy thinks
+    assert last.current_at(tick)

@@ -86,12 +86,13 @@ def test_each_query_gets_the_commands_executed_before_it_as_the_episode_clock(en
 
 def test_each_query_gets_the_last_command_executed_before_it(env):
     spec = sample_conditions(Task.PACKING, "test", n=1)[0]
-    policy = RampPolicy(side=0, peak=0.12)
+    policy = RampPolicy(side=0, peak=0.4)  # asks for more than the drives take from the third chunk on
     res = virtual_rollout(policy, spec, env, execute_steps=5, max_steps=17, stop_on_success=False)
     np.testing.assert_array_equal(policy.last_commands[0], [0.0, 0.0])  # nothing sent yet
     for k in (1, 2, 3):
         np.testing.assert_array_equal(policy.last_commands[k], res.commands[5 * k - 1])
-    assert policy.last_commands[3][0] > policy.last_commands[1][0] > 0  # the ramp, as it was sent
+    assert 0 < policy.last_commands[1][0] < policy.last_commands[3][0]  # the ramp, as it was sent:
+    assert policy.last_commands[3][0] == pytest.approx(env.command_high[0])  # clamped (asked: 0.2 N m)
 
 
 def test_wrong_side_fails_and_runs_to_max_steps(env):

@@ -208,7 +208,7 @@ def test_previous_command_reads_the_command_sent_before_the_frame(packing_datase
         want = ds.episode_arrays(ep)["commands"][t - 1] if t else np.zeros(2)
         np.testing.assert_array_equal(ds[i]["prev_command"], want)
     np.testing.assert_array_equal(ds[0]["prev_command"], [0.0, 0.0])  # nothing sent before an episode
-    assert ds[5]["prev_command"].any()
+    assert ds[5]["prev_command"][0] != ds[5]["prev_command"][1]  # so that a swap shows
     np.testing.assert_array_equal(mirror_sample(ds[5])["prev_command"], ds[5]["prev_command"][::-1])  # drives swap
 
     res = train(tiny_config("swim_vla", previous_command=True, **{"train.batch_size": 4, "locator.enabled": True}),
