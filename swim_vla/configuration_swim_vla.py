@@ -205,7 +205,8 @@ class SwimVLAConfig:
     # the shipped head's first command is 17 mN m from the expert's (holding the last one: 4), low
     # where the expert pulls hard, so every chunk restarts below where the last one left off
     # (docs/policy.md, "A seventh lever"). Every deployment knows what it sent. Measured: the first
-    # command 7.1 mN m off, reaching 141/150 against 130, grasping 146/300 against 156: not adopted.
+    # command 7.1 mN m off; five test draws: reaching 230/250 against 209, grasping 248/500 against 260:
+    # not adopted (grasping decides).
     previous_command: bool = False
     image_shape: tuple[int, int, int] = (256, 256, 3)
     vision: VisionConfig = field(default_factory=VisionConfig)

@@ -3,8 +3,8 @@
 # at the expert's own states the shipped head's first command is 17 mN m (mean absolute) from the
 # expert's, where holding the last command would be 4 - under where the expert pulls hard - so each
 # chunk starts below where the last one left off (docs/policy.md, "A seventh lever"). Measured (draws
-# 0-2): the first command 7.1 mN m from the expert's; reaching 141/150, grasping 146/300 against the
-# shipped 130, 156 (held-out phrasings 45 / 39 against 45 / 48): not adopted.
+# 0-4): the first command 7.1 mN m from the expert's; reaching 230/250, grasping 248/500 against the
+# shipped 209, 260 (held-out phrasings, draw 0: 45 / 39 against 45 / 48): not adopted.
 name: swim_vla_previous_command
 horizon: 15
 action_dim: 2
