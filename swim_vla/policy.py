@@ -92,17 +92,19 @@ class Policy:
                 self.model.text.ids(s)
             except InstructionError as e:
                 raise PolicyInputError(f"instruction[{i}]: {e}" if batched else f"instruction: {e}") from None
-        ten = self._tendon_array(tendons, "tendon_lengths", B, batched)
+        ten = self._vector(tendons, "tendon_lengths", self.cfg.proprio_dim, B, batched)
         return image, instr, ten, batched
 
-    def _tendon_array(self, tendons: Any, name: str, B: int, batched: bool) -> np.ndarray:
-        ten = np.asarray(tendons, dtype=np.float32)
-        want = (B, self.cfg.proprio_dim) if batched else (self.cfg.proprio_dim,)
-        if ten.shape != want:
-            raise PolicyInputError(f"{name} shape must be {want}, got {ten.shape}")
-        if not np.isfinite(ten).all():
-            raise PolicyInputError(f"{name} contain NaN/Inf: {ten.tolist()}")
-        return ten.reshape(B, -1)
+    @staticmethod
+    def _vector(value: Any, name: str, width: int, B: int, batched: bool) -> np.ndarray:
+        """One checked float vector per observation (tendon lengths, a command) -> (B, width)."""
+        v = np.asarray(value, dtype=np.float32)
+        want = (B, width) if batched else (width,)
+        if v.shape != want:
+            raise PolicyInputError(f"{name} shape must be {want}, got {v.shape}")
+        if not np.isfinite(v).all():
+            raise PolicyInputError(f"{name} contains NaN/Inf: {v.tolist()}")
+        return v.reshape(B, -1)
 
     def _tensors(self, image: np.ndarray, ten: np.ndarray, previous: Optional[np.ndarray] = None,
                  step: Any = None, previous_command: Any = None, batched: bool = False
@@ -115,19 +117,10 @@ class Policy:
             if previous_command is None:
                 raise PolicyInputError("this checkpoint reads the last command sent (previous_command): pass "
                                        "previous_command, zeros before the first command")
-            last = self._command_array(previous_command, image.shape[0], batched)
+            last = self._vector(previous_command, "previous_command", self.cfg.action_dim, image.shape[0], batched)
         ten_n = proprio_input(self.normalizers, np.array(ten), previous, self.cfg.tendon_velocity,
                               steps, last).to(self.device)
         return img_t, ten_n
-
-    def _command_array(self, command: Any, B: int, batched: bool) -> np.ndarray:
-        cmd = np.asarray(command, dtype=np.float32)
-        want = (B, self.cfg.action_dim) if batched else (self.cfg.action_dim,)
-        if cmd.shape != want:
-            raise PolicyInputError(f"previous_command shape must be {want}, got {cmd.shape}")
-        if not np.isfinite(cmd).all():
-            raise PolicyInputError(f"previous_command contains NaN/Inf: {cmd.tolist()}")
-        return cmd.reshape(B, -1)
 
     def _steps(self, step: Any, B: int) -> np.ndarray:
         """The episode clock's input, checked: one count >= 0 of executed commands per observation."""
@@ -172,7 +165,8 @@ class Policy:
         image, instr, ten, batched = self._check(image, instruction, tendon_lengths)
         prev = None
         if previous_tendon_lengths is not None:
-            prev = self._tendon_array(previous_tendon_lengths, "previous_tendon_lengths", image.shape[0], batched)
+            prev = self._vector(previous_tendon_lengths, "previous_tendon_lengths", self.cfg.proprio_dim,
+                                image.shape[0], batched)
         g = torch.Generator().manual_seed(self.default_seed if seed is None else int(seed))
         img_t, ten_n = self._tensors(image, ten, prev, step, previous_command, batched)
         a_n, anchors, target = self.model.predict_normalized(img_t, instr, ten_n, g, with_anchors=return_anchors)

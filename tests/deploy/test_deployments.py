@@ -52,26 +52,26 @@ def checkpoint(tmp_path_factory) -> Path:
     return Path(res["policy"]).with_name("policy_diagnostics")
 
 
-@pytest.fixture(scope="module")
-def clock_checkpoint(checkpoint) -> Path:
-    """The same, reading the episode clock (trained on the same demonstrations)."""
+def _variant(checkpoint: Path, option: str) -> Path:
+    """A checkpoint like ``checkpoint`` with one proprio option on, trained on the same demonstrations."""
     from swim_vla.train import train
 
     root = checkpoint.parents[1]
-    res = train(tiny_config("swim_vla", episode_clock=True, **{"train.batch_size": 4}), root / "clock_run",
+    res = train(tiny_config("swim_vla", **{option: True, "train.batch_size": 4}), root / f"{option}_run",
                 data_dir=root / "demos", steps=3, progress=False)
     return Path(res["policy"])
+
+
+@pytest.fixture(scope="module")
+def clock_checkpoint(checkpoint) -> Path:
+    """The same, reading the episode clock."""
+    return _variant(checkpoint, "episode_clock")
 
 
 @pytest.fixture(scope="module")
 def last_command_checkpoint(checkpoint) -> Path:
-    """The same, reading the last command sent (trained on the same demonstrations)."""
-    from swim_vla.train import train
-
-    root = checkpoint.parents[1]
-    res = train(tiny_config("swim_vla", previous_command=True, **{"train.batch_size": 4}), root / "last_command_run",
-                data_dir=root / "demos", steps=3, progress=False)
-    return Path(res["policy"])
+    """The same, reading the last command sent."""
+    return _variant(checkpoint, "previous_command")
 
 
 @pytest.fixture
