@@ -40,5 +40,19 @@ def processes_with(marker: str) -> list[int]:
     return pids
 
 
+def describe(pids: list[int]) -> list[str]:
+    """What each pid runs (its command line and state), for an assertion message that names the
+    process left behind."""
+    out = []
+    for pid in pids:
+        try:
+            cmd = open(f"/proc/{pid}/cmdline", "rb").read().replace(b"\0", b" ").decode(errors="replace").strip()
+            state = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            cmd, state = "(gone)", "-"
+        out.append(f"{pid} [{state}] {cmd}")
+    return out
+
+
 def load_summary(p: Path) -> dict:
     return json.loads(p.read_text())

@@ -13,7 +13,7 @@ import pytest
 
 from swim_flow import rrd
 
-from flow_helpers import ROOT, cli, load_summary, processes_with, write_flow
+from flow_helpers import ROOT, cli, describe, load_summary, processes_with, write_flow
 
 
 def test_pingpong_end_to_end_and_recording_is_complete(tmp_path, run_id):
@@ -152,7 +152,8 @@ def test_sigkill_of_launcher_leaves_no_orphans(tmp_path, run_id):
     deadline = time.monotonic() + 10
     while processes_with(run_id) and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert not processes_with(run_id)
+    left = processes_with(run_id)
+    assert not left, f"still running 10 s after the launcher was killed: {describe(left)}"  # CI saw 1 once, under load
     # the recorder got SIGTERM through PR_SET_PDEATHSIG and still flushed its file
     assert rrd.topic_counts(rec).get("source/frame", 0) >= 10
 
