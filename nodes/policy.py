@@ -97,7 +97,6 @@ def run(node, params: Params) -> None:
     image_stamp = None
     clock = EpisodeClock()  # commands played since the first live chunk (episode_clock checkpoints)
     last = LastCommand()  # the motors' newest executed torques (previous_command checkpoints)
-    wait_last = server.policy.reads_previous_command
     live_queries = 0
     pending, trigger_ns = params.autostart, None
     for event in node:
@@ -129,7 +128,8 @@ def run(node, params: Params) -> None:
             last.add(event.header.stamp_ns, event.value.data)
         elif event.id == "trigger":
             pending, trigger_ns = True, event.header.stamp_ns
-        if pending and image is not None and tendons.newest is not None and (not wait_last or last.current_at(trigger_ns)):
+        if (pending and image is not None and tendons.newest is not None
+                and (not server.policy.reads_previous_command or last.current_at(trigger_ns))):
             pending = False
             step = clock.steps_at(image_stamp)
             ans = server.query(image, params.instruction, tendons.newest, tendons.previous(), step, last.value)
