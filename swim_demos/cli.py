@@ -1,4 +1,4 @@
-"""``swim-flow demos ...``: generate, stats, report. Heavy imports live inside the handlers."""
+"""``swim-flow demos ...``: generate, correct, stats, report. Heavy imports live inside the handlers."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ TASKS = ("packing", "reaching", "grasping")
 def register(subparsers: Any) -> None:
     """Add the ``demos`` command group to the swim-flow CLI."""
     p = subparsers.add_parser("demos", help="expert demonstrations and the training dataset")
-    sub = p.add_subparsers(dest="demos_command", metavar="{generate,stats,report}")
+    sub = p.add_subparsers(dest="demos_command", metavar="{generate,correct,stats,report}")
     sub.required = True
 
     g = sub.add_parser("generate", help="generate (or resume) a demonstration dataset")
@@ -36,6 +36,23 @@ def register(subparsers: Any) -> None:
                         "target's colour and another shape (default 0: the paper's sampler)")
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
     g.set_defaults(func=_generate)
+
+    c = sub.add_parser("correct", help="corrective demonstrations from a policy's own failures (DAgger "
+                                        "with the experts): a new dataset = the source + them")
+    c.add_argument("--source", required=True, help="complete dataset the policy was trained on")
+    c.add_argument("--policy", required=True, help="checkpoint directory to roll out")
+    c.add_argument("--out", required=True, help="new dataset directory (resumes if it exists)")
+    c.add_argument("--task", action="append", choices=TASKS,
+                   help="task to correct (repeatable; default: reaching and grasping)")
+    c.add_argument("--branch-steps", type=_int_list, default=(8, 16, 24, 32, 48), metavar="T,T,...",
+                   help="steps of a failed rollout the expert plans on from (default 8,16,24,32,48)")
+    c.add_argument("--policy-seeds", type=_int_list, default=(0, 1), metavar="S,S,...",
+                   help="one policy rollout per seed and condition (default 0,1)")
+    c.add_argument("--conditions", type=int, default=None, help="cap on conditions per task (default: all)")
+    c.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    c.add_argument("--seed", type=int, default=0, help="base seed of the experts' search")
+    c.add_argument("--no-progress", action="store_true", help="no progress bar")
+    c.set_defaults(func=_correct)
 
     s = sub.add_parser("stats", help="recompute, save and print dataset statistics")
     s.add_argument("dir")
@@ -66,6 +83,34 @@ def _generate(args: argparse.Namespace) -> int:
     except (ValueError, LookupError, RuntimeError) as exc:
         raise UserError(str(exc)) from exc
     print(format_summary(run, Path(args.out)))
+    return 0
+
+
+def _int_list(text: str) -> tuple[int, ...]:
+    """``8,16,24`` -> (8, 16, 24); argparse names the option when this raises."""
+    try:
+        values = tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+    if not values:
+        raise argparse.ArgumentTypeError("expected at least one integer")
+    return values
+
+
+def _correct(args: argparse.Namespace) -> int:
+    from swim_demos import format as fmt
+    from swim_demos.corrections import CorrectConfig, correct, format_summary
+
+    cfg = CorrectConfig(source=args.source, policy=args.policy, out=args.out,
+                        tasks=tuple(args.task or ("reaching", "grasping")), branch_steps=args.branch_steps,
+                        policy_seeds=args.policy_seeds, seed=args.seed, conditions=args.conditions,
+                        workers=args.workers, progress=not args.no_progress)
+    try:
+        run = correct(cfg)
+    except (fmt.DatasetFormatError, ValueError, RuntimeError) as exc:
+        raise UserError(str(exc)) from exc
+    print(format_summary(run))
+    print(f"wrote {args.out} (train on it with `swim-flow train --data {args.out}`)")
     return 0
 
 

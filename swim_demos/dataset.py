@@ -36,17 +36,44 @@ from swim_demos.stats import load_stats
 DEFAULT_HORIZON = 15
 
 
-def steps_from_starts(starts: Any) -> np.ndarray:
+def steps_from_starts(starts: Any, first_steps: Any = None) -> np.ndarray:
     """Flat sample index -> its step within its episode, from the episodes' start offsets
-    ``[0, n0, n0 + n1, ...]``."""
+    ``[0, n0, n0 + n1, ...]``; ``first_steps``: each episode's ``start_step`` (default 0)."""
     s = np.asarray(starts)
-    return np.arange(s[-1]) - np.repeat(s[:-1], s[1:] - s[:-1])
+    steps = np.arange(s[-1]) - np.repeat(s[:-1], s[1:] - s[:-1])
+    if first_steps is not None:
+        steps = steps + np.repeat(np.asarray(first_steps, int), s[1:] - s[:-1])
+    return steps
 
 
 def tasks_from_starts(tasks: list[str], starts: Any) -> np.ndarray:
     """Flat sample index -> its episode's task, from the episodes' tasks and start offsets."""
     s = np.asarray(starts)
     return np.repeat(np.asarray(tasks, dtype=object), s[1:] - s[:-1])
+
+
+def _start_step(path: Path, lineno: int, e: dict[str, Any]) -> int:
+    """An episode's ``start_step`` (0 unless it continues a policy's rollout), checked."""
+    v = e.get("start_step", 0)
+    if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+        raise fmt.DatasetFormatError(path, f"episode {lineno}: start_step must be an integer >= 0, got {v!r}")
+    return v
+
+
+def _before_start(path: Path, lineno: int, e: dict[str, Any], first_tendons: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """(last command sent, tendon lengths one step) before the episode's first sample: nothing
+    sent and the first observation itself for an episode from reset; recorded for corrections."""
+    if not e.get("start_step", 0):
+        return np.zeros(2, np.float32), np.asarray(first_tendons, np.float32)
+    out = []
+    for key in ("start_command", "start_prev_tendons"):
+        v = np.asarray(e.get(key, []), dtype=np.float64)
+        if v.shape != (2,) or not np.all(np.isfinite(v)):
+            raise fmt.DatasetFormatError(path, f"episode {lineno}: starts at step {e['start_step']} and needs "
+                                         f"{key} as 2 finite numbers, got {e.get(key)!r}")
+        out.append(v.astype(np.float32))
+    return out[0], out[1]
 
 
 def _target_uvs(episodes: list[dict[str, Any]]) -> np.ndarray:
@@ -97,6 +124,8 @@ class DemoDataset:
         self._commands: list[np.ndarray] = []
         self._tendons: list[np.ndarray] = []
         self._anchors: list[np.ndarray] = []
+        self._start_steps: list[int] = []  # step of the episode's first sample (corrections: > 0)
+        self._before: list[tuple[np.ndarray, np.ndarray]] = []  # (command, tendons) before it
         starts = [0]
         for lineno, e in enumerate(episodes, 1):
             for key in ("path", "length", "instruction", "task"):
@@ -107,6 +136,8 @@ class DemoDataset:
             self._commands.append(fmt.load_array(ep_dir / "commands.npy", "commands", n))
             self._tendons.append(fmt.load_array(ep_dir / "tendons.npy", "tendons", n))
             self._anchors.append(fmt.load_array(ep_dir / "anchors.npy", "anchors", n))
+            self._start_steps.append(_start_step(index_path, lineno, e))
+            self._before.append(_before_start(index_path, lineno, e, self._tendons[-1][0]))
             frames = ep_dir / fmt.FRAMES
             if not frames.is_dir():
                 raise fmt.DatasetFormatError(frames, "frames directory is missing")
@@ -126,8 +157,9 @@ class DemoDataset:
         return self._starts[-1]
 
     def sample_steps(self) -> np.ndarray:
-        """Per flat sample index, its step within its episode."""
-        return steps_from_starts(self._starts)
+        """Per flat sample index, its step within its episode (a correction episode's first
+        sample is at its ``start_step``)."""
+        return steps_from_starts(self._starts, self._start_steps)
 
     def sample_tasks(self) -> np.ndarray:
         """Per flat sample index, its episode's task."""
@@ -155,14 +187,15 @@ class DemoDataset:
         ep, t = self.locate(int(index))
         actions, mask = self.action_chunk(ep, t)
         e = self.episodes[ep]
+        before_command, before_tendons = self._before[ep]
         return {
             "image": self.frame(ep, t),
             "instruction": e["instruction"],
             "tendons": self._tendons[ep][t].copy(),
-            "prev_tendons": self._tendons[ep][max(t - 1, 0)].copy(),  # at rest before the first step
-            "step": t,  # commands executed before this frame (the episode clock)
-            "prev_command": (self._commands[ep][t - 1].copy() if t else
-                             np.zeros(self._commands[ep].shape[1], np.float32)),  # nothing sent yet
+            # one step before; at rest before an episode's first step (a correction: recorded)
+            "prev_tendons": self._tendons[ep][t - 1].copy() if t else before_tendons.copy(),
+            "step": self._start_steps[ep] + t,  # commands executed before this frame (the episode clock)
+            "prev_command": self._commands[ep][t - 1].copy() if t else before_command.copy(),
             "anchors": self._anchors[ep][t].copy(),
             "actions": actions,
             "action_mask": mask,

@@ -130,7 +130,8 @@ class MirroredDemos:
         """Per flat sample index (originals first, then mirrors), its step within its episode."""
         from swim_demos.dataset import steps_from_starts
 
-        return np.concatenate([self.base.sample_steps(), steps_from_starts(self._starts)])
+        first = [int(self.base.episodes[ep].get("start_step", 0)) for ep in self.kept]
+        return np.concatenate([self.base.sample_steps(), steps_from_starts(self._starts, first)])
 
     def sample_tasks(self) -> np.ndarray:
         """Per flat sample index (originals first, then mirrors), its episode's task."""

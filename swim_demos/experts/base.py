@@ -64,8 +64,11 @@ class Expert(Protocol):
     task: Task
     last_search: SearchStats | None
 
-    def plan(self, spec: SceneSpec, rng: np.random.Generator, n: int = 4) -> list[np.ndarray]:
-        """``n`` distinct command sequences (T_i, 2), each verified successful for ``spec``."""
+    def plan(self, spec: SceneSpec, rng: np.random.Generator, n: int = 4,
+             prefix: np.ndarray | None = None) -> list[np.ndarray]:
+        """``n`` distinct command sequences (T_i, 2), each verified successful for ``spec``;
+        with ``prefix`` (t, 2) each begins with those commands and plans on from the state they
+        lead to (corrective demonstrations: ``swim_demos.corrections``)."""
         ...
 
 

@@ -149,7 +149,8 @@ class GraspingExpert:
         tmax = sim.torque_range()[1]
         return GraspProfiles(side, float(abs(qs.torques[k])), tmax)
 
-    def plan(self, spec: SceneSpec, rng: np.random.Generator, n: int = 4) -> list[np.ndarray]:
+    def plan(self, spec: SceneSpec, rng: np.random.Generator, n: int = 4,
+             prefix: np.ndarray | None = None) -> list[np.ndarray]:
         if spec.task is not Task.GRASPING or spec.target is None:
             raise ValueError(f"{spec.condition_id}: GraspingExpert needs a grasping spec with a target")
         self.last_search = stats = SearchStats()
@@ -161,4 +162,4 @@ class GraspingExpert:
             return sum(c.object == target_index for c in env.contacts()) >= 3
 
         return run_search(spec, family, rng, n, grasp_score, self.config, stats,
-                          check=enough_contacts, label="grasping expert")
+                          check=enough_contacts, label="grasping expert", prefix=prefix)

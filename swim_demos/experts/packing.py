@@ -63,8 +63,10 @@ class PackingExpert:
         left, right = (active, passive) if direction is Direction.LEFT else (passive, active)
         return np.clip(np.stack([left, right], axis=1) + tmin, tmin, tmax)
 
-    def plan(self, spec: SceneSpec, rng: np.random.Generator, n: int = 4) -> list[np.ndarray]:
+    def plan(self, spec: SceneSpec, rng: np.random.Generator, n: int = 4,
+             prefix: np.ndarray | None = None) -> list[np.ndarray]:
         from swim_demos import sim
+        from swim_demos.experts.search import continue_after
 
         if spec.task is not Task.PACKING or spec.direction is None:
             raise ValueError(f"{spec.condition_id}: PackingExpert needs a packing spec with a direction")
@@ -77,6 +79,8 @@ class PackingExpert:
         while stats.rollouts < self.ranges.max_rollouts:
             for _ in range(self.ranges.batch):
                 cand = self.sample(rng, spec.direction, tmin, tmax)
+                if prefix is not None:  # plan on from where the prefix leaves the body
+                    cand = continue_after(prefix, cand).astype(cand.dtype)
                 stats.rollouts += 1
                 if sim.rollout(spec, cand).success:
                     stats.accepted += 1

@@ -84,10 +84,12 @@ class ReachingExpert:
             good = run
         return ReachProfiles(side, np.sort(mags[good]), sim.torque_range()[1])
 
-    def plan(self, spec: SceneSpec, rng: np.random.Generator, n: int = 4) -> list[np.ndarray]:
+    def plan(self, spec: SceneSpec, rng: np.random.Generator, n: int = 4,
+             prefix: np.ndarray | None = None) -> list[np.ndarray]:
         if spec.task is not Task.REACHING or spec.target is None:
             raise ValueError(f"{spec.condition_id}: ReachingExpert needs a reaching spec with a target")
         self.last_search = stats = SearchStats()
         family = self.profiles(spec)
         stats.extra["band_nm"] = [float(family.band[0]), float(family.band[-1])]
-        return run_search(spec, family, rng, n, reach_score, self.config, stats, label="reaching expert")
+        return run_search(spec, family, rng, n, reach_score, self.config, stats, label="reaching expert",
+                          prefix=prefix)

@@ -17,6 +17,12 @@ least that) is continued from its best step with the family's ``tails(command)``
 appended to the prefix up to that step and verified as a new candidate from reset. A wrap that
 stalls (a caught tip) or only passes transiently gets its release / hold-harder continuation at
 the moment it stalled rather than at a time fixed in advance by the profile.
+
+Continuing from a state (``run_search(..., prefix=)``): every candidate starts with the same
+``prefix`` of commands (what a policy executed, say) and goes on with a profile whose first
+``CONTINUATION_BLEND`` steps are blended from the prefix's last command, so the expert plans from
+the state the prefix leads to without a torque jump there. Candidates are still rolled out and
+verified from reset (the simulation is deterministic), so the accepted sequence is prefix + plan.
 """
 
 from __future__ import annotations
@@ -28,6 +34,10 @@ from typing import Any, Callable, Protocol
 import numpy as np
 
 from swim_demos.experts.base import ExpertPlanError, MAX_STEPS, SearchStats, min_distance, select_distinct
+
+
+#: Steps over which a continuation moves from the prefix's last command onto its profile.
+CONTINUATION_BLEND = 3
 
 
 class ProfileFamily(Protocol):
@@ -77,6 +87,39 @@ class SearchConfig:
         return self
 
 
+def continue_after(prefix: np.ndarray, tail: np.ndarray, blend: int = CONTINUATION_BLEND) -> np.ndarray:
+    """``prefix`` then ``tail``, the tail's first ``blend`` steps moved from the prefix's last
+    command towards it linearly (at most ``MAX_STEPS`` steps in all)."""
+    prefix = np.asarray(prefix, np.float64).reshape(-1, 2)
+    tail = np.asarray(tail, np.float64).copy()
+    k = min(blend, len(tail))
+    w = (np.arange(1, k + 1) / (blend + 1))[:, None]
+    tail[:k] = (1 - w) * prefix[-1] + w * tail[:k]
+    return np.concatenate([prefix, tail])[:MAX_STEPS]
+
+
+@dataclass
+class Continuation:
+    """A profile family whose sequences all begin with ``prefix`` (see the module doc)."""
+
+    base: Any
+    prefix: np.ndarray  # (t, 2) commands already executed
+    blend: int = CONTINUATION_BLEND
+
+    def __post_init__(self) -> None:
+        self.prefix = np.asarray(self.prefix, np.float64).reshape(-1, 2)
+        if not 1 <= len(self.prefix) < MAX_STEPS:
+            raise ValueError(f"prefix: needs 1..{MAX_STEPS - 1} steps, got {len(self.prefix)}")
+        self.dim = self.base.dim
+
+    def build(self, x: np.ndarray) -> np.ndarray:
+        return continue_after(self.prefix, self.base.build(x), self.blend)
+
+    @property
+    def tails(self):
+        return getattr(self.base, "tails", None)  # appended at a near miss's own best step
+
+
 @dataclass
 class Candidate:
     x: np.ndarray | None  # profile parameters (None for a co-contraction variant)
@@ -97,11 +140,12 @@ def _lift(seq: np.ndarray, delta: float, tmax: float, clip: bool = False) -> np.
 
 
 def rollout(env: Any, spec: Any, commands: np.ndarray, score_fn: Callable[[Any], float],
-            early_stop: bool, hold: int, check: Callable[[Any], bool] | None = None
+            early_stop: bool, hold: int, check: Callable[[Any], bool] | None = None, start: int = 0
             ) -> tuple[np.ndarray | None, float, int]:
     """Roll ``commands`` out from reset; (verified sequence or None, best score seen, its step).
 
     ``check(env)`` is a cheap precondition (e.g. enough contacts) before the full success check.
+    Steps before ``start`` (a fixed prefix) are simulated but neither scored nor accepted.
     """
     from spirob.success import evaluate
 
@@ -112,7 +156,7 @@ def rollout(env: Any, spec: Any, commands: np.ndarray, score_fn: Callable[[Any],
     for t in range(T):
         env.step(cmds[t])
         last = t == T - 1
-        if not (early_stop or last):
+        if t < start or not (early_stop or last):
             continue
         if check is not None and not last and not check(env):
             continue
@@ -137,15 +181,21 @@ def rollout(env: Any, spec: Any, commands: np.ndarray, score_fn: Callable[[Any],
 
 def run_search(spec: Any, family: ProfileFamily, rng: np.random.Generator, n: int,
                score_fn: Callable[[Any], float], cfg: SearchConfig, stats: SearchStats,
-               check: Callable[[Any], bool] | None = None, label: str = "expert"
-               ) -> list[np.ndarray]:
+               check: Callable[[Any], bool] | None = None, label: str = "expert",
+               prefix: np.ndarray | None = None) -> list[np.ndarray]:
     """``n`` distinct verified sequences for ``spec`` or ``ExpertPlanError`` (see module doc).
 
     ``stats`` is filled in place (also when the search fails) for the acceptance summary.
+    ``prefix``: plan on from the state these commands lead to (every sequence starts with them,
+    and is accepted only if its success comes after them).
     """
     from swim_demos import sim
 
     cfg.validate()
+    start = 0
+    if prefix is not None:
+        family = Continuation(family, prefix)
+        start = len(family.prefix)
     t0 = time.perf_counter()
     env = sim.physics_env()
     tmin, tmax = sim.torque_range(env)
@@ -198,7 +248,7 @@ def run_search(spec: Any, family: ProfileFamily, rng: np.random.Generator, n: in
             c.commands = np.clip(c.commands, tmin, top)
             stats.rollouts += 1
             c.accepted, c.score, c.best_step = rollout(env, spec, c.commands, score_fn, cfg.early_stop,
-                                                       cfg.hold, check)
+                                                       cfg.hold, check, start=start)
             best_score = max(best_score, c.score)
             history.append(c)
             if c.accepted is not None:

@@ -108,6 +108,17 @@ def test_mirrored_samples_keep_their_step_in_the_episode():
     assert len(steps) == len(m) and steps.tolist() == [0, 1, 2] * (len(specs) + len(m.kept))
 
 
+def test_a_mirrored_correction_starts_at_its_start_step():
+    """A corrective episode (``start_step`` 8, swim_demos.corrections) keeps its clock in the mirror."""
+    specs = [get_condition("reaching", "train", i) for i in range(12)]
+    base = _Base(specs)
+    for e in base.episodes:
+        e["start_step"] = 8
+    base.sample_steps = lambda: np.tile(np.arange(8, 11), len(specs))
+    m = MirroredDemos(base)
+    assert m.sample_steps()[len(base):].tolist() == [8, 9, 10] * len(m.kept)
+
+
 def test_start_weighting_reaches_only_the_named_tasks_originals_and_mirrors():
     """``train.start_tasks``: a grasping start keeps weight 1 when only reaching starts are weighted,
     in the original and the mirrored half of the dataset alike."""
