@@ -48,8 +48,8 @@ def compute_stats(episodes: Iterable[dict[str, Any]], commands: list[np.ndarray]
                            "mean": float(lengths.mean()), "total_steps": int(lengths.sum()),
                            "per_task_mean": {t: float(np.mean(v)) for t, v in sorted(by_task.items())}},
         "episodes_per_task": dict(sorted(Counter(e["task"] for e in episodes).items())),
-        "conditions_per_task": dict(sorted(Counter(
-            t for t, _ in {(e["task"], e["condition_id"]) for e in episodes}).items())),
+        "conditions_per_task": dict(sorted(Counter(  # corrections count as their source condition
+            t for t, _ in {(e["task"], e.get("source_condition", e["condition_id"])) for e in episodes}).items())),
         "n_episodes": len(episodes),
     }
 

@@ -117,6 +117,14 @@ def test_corrections_start_where_the_policy_left_the_body_and_replay(grasp_sourc
     ds = DemoDataset(out)
     corr = [(ep, e) for ep, e in enumerate(ds.episodes) if "correction" in e]
     assert len(ds.episodes) == 1 + row["recorded"] and len(corr) == row["recorded"]
+    stats = json.loads((out / fmt.STATS).read_text())  # more trajectories, the same one condition
+    assert stats["conditions_per_task"] == {"grasping": 1}
+    assert stats["episodes_per_task"] == {"grasping": 1 + row["recorded"]}
+    from swim_demos.report import summary_table
+
+    table = summary_table(ds, json.loads((out / fmt.MANIFEST).read_text()), [])
+    assert "| grasping | 1 | 0 | 0 (1) | 1 |" in table  # the expert's own slot and trajectory
+    assert f"| grasping | 1 | 0/1 | 2 | {row['recorded']} | {row['steps']} |" in table
     meta = json.loads((out / corr[0][1]["path"]).parent.joinpath(fmt.CONDITION_META).read_text())
     spec = SceneSpec.from_dict(meta["spec"])
     pol = Policy.load(weak_policy)
