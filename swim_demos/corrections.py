@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from swim_demos import format as fmt
-from swim_demos.writer import ConditionWriter, completed_conditions, rebuild_index, remove_partial
+from swim_demos.writer import ConditionWriter, completed_conditions, lock_dataset, rebuild_index, remove_partial
 
 #: A correction condition's id is ``<source id><SUFFIX><policy sha1[:8]>`` (dots and dashes
 #: survive ``condition_dirname``; the policy part keeps a second round on a corrected source apart).
@@ -167,7 +167,7 @@ def correct_condition(job: Job) -> dict[str, Any]:
     """Roll the policy out on one condition, plan on from its failures, commit what verified."""
     from spirob.scene import SceneSpec
     from swim_demos.experts.base import ExpertPlanError, get_expert
-    from swim_demos.generate import _plain, condition_seed
+    from swim_demos.generate import condition_seed
     from swim_deploy.virtual_rollout import virtual_rollout
 
     policy, env = _worker_state()
@@ -212,7 +212,7 @@ def correct_condition(job: Job) -> dict[str, Any]:
                     "start_prev_tendons": before.tolist(),
                     "correction": {"policy_seed": ps, "policy_rollout_seed": seed, "branch_step": int(t),
                                    "policy_success": False},
-                    "success": True, "success_metrics": _plain(result.metrics),
+                    "success": True, "success_metrics": fmt.plain_json(result.metrics),
                     "final_tendons": np.asarray(obs.tendons, float).tolist(),
                     "final_anchors": np.asarray(obs.anchors, float).tolist(),
                 })
@@ -278,7 +278,6 @@ def _open_manifest(cfg: CorrectConfig, identity: dict[str, Any]) -> dict[str, An
 
 def correct(cfg: CorrectConfig) -> dict[str, Any]:
     """Make (or resume) the corrected dataset; returns the run summary (also in the manifest)."""
-    from swim_demos.generate import _lock
     from swim_demos.stats import stats_from_disk, write_stats
 
     cfg.validate()
@@ -289,7 +288,7 @@ def correct(cfg: CorrectConfig) -> dict[str, Any]:
                                      "not 'complete': finish `swim-flow demos generate` first")
     identity = cfg.identity(str(src_manifest.get("fingerprint")), policy_digest(cfg.policy))
     out.mkdir(parents=True, exist_ok=True)
-    with _lock(out):
+    with lock_dataset(out):
         manifest = _open_manifest(cfg, identity)
         removed = remove_partial(out)
         if removed:

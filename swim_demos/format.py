@@ -88,6 +88,19 @@ def frame_name(step: int) -> str:
     return f"{step:06d}.png"
 
 
+def plain_json(obj: Any) -> Any:
+    """``obj`` with numpy scalars/arrays (also nested in dicts and lists) as plain JSON values."""
+    if isinstance(obj, dict):
+        return {str(k): plain_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [plain_json(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (np.floating, np.integer, np.bool_)):
+        return obj.item()
+    return obj
+
+
 # ----- atomic writes ----------------------------------------------------------------------------
 
 def write_bytes_atomic(path: Path, data: bytes) -> None:

@@ -23,13 +23,12 @@ killed workers are deleted; a manifest with a different config is refused.
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 import shutil
 import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
@@ -39,7 +38,7 @@ import numpy as np
 from swim_demos import format as fmt
 from swim_demos.provenance import differences, software_versions
 from swim_demos.writer import (
-    ConditionWriter, completed_conditions, create_manifest, rebuild_index, remove_partial,
+    ConditionWriter, completed_conditions, create_manifest, lock_dataset, rebuild_index, remove_partial,
 )
 
 TASKS = ("packing", "reaching", "grasping")
@@ -228,7 +227,7 @@ def run_condition(job: Job) -> dict[str, Any]:
             writer.end_episode(obs.image, obs.backbone, {
                 "task": job.task, "instruction": spec.instruction, "seed": seed, "spec": spec_dict,
                 "slot": job.slot, "draw": len(plan.draws) - 1,
-                "success": bool(result.success), "success_metrics": _plain(result.metrics),
+                "success": bool(result.success), "success_metrics": fmt.plain_json(result.metrics),
                 "final_tendons": np.asarray(obs.tendons, float).tolist(),
                 "final_anchors": np.asarray(obs.anchors, float).tolist(),
                 # no timings here: the index is fingerprinted and must be reproducible
@@ -252,18 +251,6 @@ def run_condition(job: Job) -> dict[str, Any]:
         writer.abort()
         raise
     return summary
-
-
-def _plain(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, (np.floating, np.integer, np.bool_)):
-        return obj.item()
-    return obj
 
 
 def _worker_init() -> None:
@@ -315,24 +302,11 @@ def generate(cfg: GenerateConfig) -> dict[str, Any]:
         get_expert(task)
     root = Path(cfg.out)
     root.mkdir(parents=True, exist_ok=True)
-    lock = _lock(root)
+    lock = lock_dataset(root)
     try:
         return _generate_locked(cfg, root)
     finally:
         lock.close()
-
-
-def _lock(root: Path) -> Any:
-    """An exclusive lock on DIR/.lock: two generations into one folder would clobber each other."""
-    import fcntl
-
-    fh = open(root / ".lock", "w")
-    try:
-        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        fh.close()
-        raise RuntimeError(f"{root / '.lock'}: another generation is writing into {root}") from None
-    return fh
 
 
 def _generate_locked(cfg: GenerateConfig, root: Path) -> dict[str, Any]:

@@ -190,3 +190,16 @@ def create_manifest(root: str | Path, identity: dict[str, Any]) -> dict[str, Any
                 "generation": {"identity": identity}}
     fmt.write_json_atomic(root / fmt.MANIFEST, manifest)
     return manifest
+
+
+def lock_dataset(root: Path) -> Any:
+    """An exclusive lock on DIR/.lock: two generations into one folder would clobber each other."""
+    import fcntl
+
+    fh = open(root / ".lock", "w")
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        fh.close()
+        raise RuntimeError(f"{root / '.lock'}: another generation is writing into {root}") from None
+    return fh

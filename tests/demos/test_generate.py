@@ -296,9 +296,9 @@ def test_unsolved_slot_is_filled_by_a_redraw_and_resume_keeps_it(tmp_path: Path)
 
 
 def test_second_generation_into_same_folder_is_refused(tmp_path: Path) -> None:
-    from swim_demos.generate import _lock
+    from swim_demos.writer import lock_dataset
 
-    held = _lock(tmp_path)
+    held = lock_dataset(tmp_path)
     try:
         with pytest.raises(RuntimeError, match="another generation"):
             generate(GenerateConfig(out=str(tmp_path), tasks=("packing",), conditions=1, progress=False))
