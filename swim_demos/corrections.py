@@ -93,6 +93,11 @@ def policy_digest(ckpt_dir: str | Path) -> str:
     return h.hexdigest()
 
 
+def correction_id(condition_id: str, policy_sha: str) -> str:
+    """The id of the condition holding ``condition_id``'s corrections by the policy ``policy_sha``."""
+    return condition_id + SUFFIX + policy_sha[:8]
+
+
 def rollout_seed(base: int, condition_id: str, policy_seed: int) -> int:
     """The policy's noise seed for one condition and rollout (independent of scheduling)."""
     h = hashlib.sha256(f"correct:{base}:{policy_seed}:{condition_id}".encode()).digest()
@@ -132,11 +137,7 @@ class Job:
     branch_steps: tuple[int, ...]
     policy_seeds: tuple[int, ...]
     seed: int
-    policy_tag: str  # the first 8 hex digits of the policy's digest
-
-    @property
-    def correction_id(self) -> str:
-        return self.condition_id + SUFFIX + self.policy_tag
+    policy_sha: str  # the policy's digest
 
 
 def _record(writer: ConditionWriter, env: Any, spec: Any, seq: np.ndarray, t: int) -> tuple[Any, Any, np.ndarray]:
@@ -176,7 +177,7 @@ def correct_condition(job: Job) -> dict[str, Any]:
     t0 = time.perf_counter()
     summary: dict[str, Any] = {"condition_id": job.condition_id, "task": job.task, "rollouts": [],
                                "planned": 0, "recorded": 0, "expert_rollouts": 0}
-    writer = ConditionWriter(job.out, job.correction_id)
+    writer = ConditionWriter(job.out, correction_id(job.condition_id, job.policy_sha))
     sequences: list[list[list[float]]] = []  # each recorded episode's whole sequence from reset
     try:
         for ps in job.policy_seeds:
@@ -297,15 +298,13 @@ def correct(cfg: CorrectConfig) -> dict[str, Any]:
         done = completed_conditions(out)
         conditions = _source_conditions(source, tuple(cfg.tasks), cfg.conditions)
         jobs = [Job(c["condition_id"], c["task"], c["spec"], str(out), tuple(int(b) for b in sorted(cfg.branch_steps)),
-                    tuple(int(s) for s in cfg.policy_seeds), cfg.seed, identity["policy_sha1"][:8])
-                for c in conditions]
-        jobs = [j for j in jobs if j.correction_id not in done]
+                    tuple(int(s) for s in cfg.policy_seeds), cfg.seed, identity["policy_sha1"])
+                for c in conditions if correction_id(c["condition_id"], identity["policy_sha1"]) not in done]
         t0 = time.perf_counter()
         summaries = _run(jobs, cfg)
         wall = time.perf_counter() - t0
-        tag = identity["policy_sha1"][:8]  # each source condition, then its corrections
-        entries = rebuild_index(out, [cid for c in conditions
-                                      for cid in (c["condition_id"], c["condition_id"] + SUFFIX + tag)])
+        entries = rebuild_index(out, [cid for c in conditions  # each source condition, then its corrections
+                                      for cid in (c["condition_id"], correction_id(c["condition_id"], identity["policy_sha1"]))])
         write_stats(out, stats_from_disk(out))
         run = summarize(completed_conditions(out), summaries, wall)
         index_bytes = (out / fmt.EPISODES).read_bytes()
@@ -323,29 +322,28 @@ def _run(jobs: list[Job], cfg: CorrectConfig) -> list[dict[str, Any]]:
 
     summaries: list[dict[str, Any]] = []
     bar = tqdm(total=len(jobs), desc="corrections", unit="cond", disable=not cfg.progress, dynamic_ncols=True)
-    recorded = 0
-    if cfg.workers == 1:
-        _worker_init(cfg.policy)
-        for job in jobs:
-            summaries.append(correct_condition(job))
-            recorded += summaries[-1]["recorded"]
-            bar.set_postfix(recorded=recorded)
-            bar.update()
-        bar.close()
+
+    def finished(summary: dict[str, Any]) -> None:
+        summaries.append(summary)
+        bar.set_postfix(recorded=sum(s["recorded"] for s in summaries))
+        bar.update()
+
+    try:
+        if cfg.workers == 1:
+            _worker_init(cfg.policy)
+            for job in jobs:
+                finished(correct_condition(job))
+            return summaries
+        with ProcessPoolExecutor(cfg.workers, mp_context=get_context("spawn"), initializer=_worker_init,
+                                 initargs=(cfg.policy,)) as pool:
+            pending = {pool.submit(correct_condition, j) for j in jobs}
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for f in done:
+                    finished(f.result())  # a worker's error stops the run (committed work stays)
         return summaries
-    ctx = get_context("spawn")
-    with ProcessPoolExecutor(cfg.workers, mp_context=ctx, initializer=_worker_init,
-                             initargs=(cfg.policy,)) as pool:
-        pending = {pool.submit(correct_condition, j) for j in jobs}
-        while pending:
-            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for f in finished:
-                summaries.append(f.result())  # a worker's error stops the run (committed work stays)
-                recorded += summaries[-1]["recorded"]
-                bar.set_postfix(recorded=recorded)
-                bar.update()
-    bar.close()
-    return summaries
+    finally:
+        bar.close()
 
 
 def summarize(done: dict[str, dict[str, Any]], summaries: list[dict[str, Any]], wall: float) -> dict[str, Any]:
