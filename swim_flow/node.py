@@ -353,8 +353,16 @@ class Node:
 
 
 def _sigterm(signum: int, frame: Any) -> None:
-    # a watchdog makes sure a wedged node still goes away promptly
-    threading.Timer(1.5, lambda: os._exit(143)).start()
+    """First SIGTERM: unwind the node (its ``finally`` blocks run); later ones are ignored.
+
+    A SIGKILLed launcher delivers PR_SET_PDEATHSIG once per launcher thread that exits, so a node
+    gets a burst of SIGTERMs; a second SystemExit would cut its own clean-up short (a motor node
+    idling its axes one by one). A daemon timer still makes a wedged node go away promptly.
+    """
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    timer = threading.Timer(1.5, lambda: os._exit(143))
+    timer.daemon = True
+    timer.start()
     raise SystemExit(143)
 
 

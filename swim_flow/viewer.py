@@ -178,6 +178,8 @@ def serve(files: list[str | Path], port: int = DEFAULT_PORT, web_viewer_port: in
 
 def cmd_view(args: argparse.Namespace) -> int:
     def on_stop(*_):
+        for s in previous:  # one stop: a second Ctrl-C must not cut the server's shutdown short
+            signal.signal(s, signal.SIG_IGN)
         raise KeyboardInterrupt
 
     # both installed explicitly: a process started with SIGINT ignored (a launcher or a test

@@ -339,7 +339,7 @@ def _node_pid(run_id: str, node_id: str) -> int | None:
     return node_pid(run_id, node_id)
 
 
-@pytest.mark.parametrize("how", ["sigterm-to-node", "source-crash"])
+@pytest.mark.parametrize("how", ["sigterm-to-node", "sigterm-burst-to-node", "source-crash"])
 def test_sigterm_or_a_failed_commands_source_also_leave_the_motors_idle(twin, tmp_path, how):
     rows = [[0.04, 0.06]] * 100
     run_id = f"t-{uuid.uuid4().hex[:10]}"
@@ -349,12 +349,19 @@ def test_sigterm_or_a_failed_commands_source_also_leave_the_motors_idle(twin, tm
     out = Output(proc)
     try:
         assert wait_until(lambda: twin.plant.torque(1) == f32(0.06), 20.0, 0.02), "".join(out.lines)
-        if how == "sigterm-to-node":
+        if how.startswith("sigterm"):
             pid = _node_pid(run_id, "motors")
             assert pid is not None
             import os
 
-            os.kill(pid, signal.SIGTERM)
+            # a SIGKILLed launcher delivers its PR_SET_PDEATHSIG once per thread that exits: the
+            # signals after the first must not cut the node's idling short
+            for _ in range(40 if how == "sigterm-burst-to-node" else 1):
+                try:
+                    os.kill(pid, signal.SIGTERM)
+                except ProcessLookupError:
+                    break
+                time.sleep(0.001)
         rc = proc.wait(20)
     finally:
         proc.kill()
