@@ -177,6 +177,11 @@ class TrainConfig:
     # start is a wind-up whose direction the expert picks per demo, and weighting starts takes
     # batches from its long wrap phase (docs/policy.md, the grasping regression).
     start_tasks: tuple[str, ...] = ("packing", "reaching", "grasping")
+    # Each task's share of the draws, e.g. {packing: 0.10, reaching: 0.14, grasping: 0.76} (empty: as
+    # the data has it; shares are normalised). Why: corrective demonstrations add episodes to one
+    # task only, and the others then lose the batches their starts were weighted for (docs/policy.md,
+    # the eighth lever). Within a task, start_weight still applies.
+    task_shares: dict[str, float] = field(default_factory=dict)
     # Exponential moving average of the weights (0: off). The deployable checkpoint is the average,
     # as in Diffusion Policy: batch-4 updates leave the last weights noisy (two trainings of one
     # recipe differ by 3-6 held-out conditions). Measured on the shipped recipe at 0.999: no gain
@@ -333,6 +338,12 @@ class SwimVLAConfig:
         for i, t in enumerate(tr.start_tasks):
             if t not in known:
                 raise ConfigError(f"train.start_tasks[{i}] must be one of {known}, got {t!r}")
+        for t, share in tr.task_shares.items():
+            if t not in known:
+                raise ConfigError(f"train.task_shares.{t}: not a task (known: {known})")
+            if share <= 0:
+                raise ConfigError(f"train.task_shares.{t} must be > 0 (leave a task out of the data to drop it), "
+                                  f"got {share}")
         if not 0 <= tr.augment.shift_px <= 32:
             raise ConfigError(f"train.augment.shift_px must be in [0, 32], got {tr.augment.shift_px}")
         if self.version != CONFIG_VERSION:
@@ -394,6 +405,11 @@ def _check_type(key: str, tp: Any, value: Any) -> Any:
         if value not in args:
             raise ConfigError(f"{key} must be one of {list(args)}, got {value!r}")
         return value
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"{key} must be a mapping, got {value!r}")
+        return {_check_type(f"{key} (a key)", args[0], k): _check_type(f"{key}.{k}", args[1], v)
+                for k, v in value.items()}
     if origin is tuple and len(args) == 2 and args[1] is Ellipsis:
         if not isinstance(value, (list, tuple)):
             raise ConfigError(f"{key} must be a list, got {value!r}")

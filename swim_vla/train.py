@@ -133,15 +133,34 @@ def _batch_to(batch: dict, device: torch.device, norms, shift_px: int = 0,
     }
 
 
-def start_weights(dataset: Any, cfg: SwimVLAConfig) -> torch.Tensor:
-    """Sampling weight per sample: ``train.start_weight`` for the first ``train.start_steps`` steps of
-    each episode of the ``train.start_tasks``, 1 elsewhere."""
+def sample_weights(dataset: Any, cfg: SwimVLAConfig) -> torch.Tensor | None:
+    """Sampling weight per sample, or None for uniform draws: ``train.start_weight`` for the first
+    ``train.start_steps`` steps of each episode of the ``train.start_tasks`` (1 elsewhere), then
+    scaled so that each task gets its ``train.task_shares`` share of the draws."""
+    tr = cfg.train
+    if tr.start_weight == 1.0 and not tr.task_shares:
+        return None
     if not hasattr(dataset, "sample_steps") or not hasattr(dataset, "sample_tasks"):
-        raise ConfigError(f"train.start_weight needs a dataset that knows each sample's step and task "
-                          f"(swim_demos.DemoDataset), not {type(dataset).__name__}")
-    early = np.asarray(dataset.sample_steps()) < cfg.train.start_steps
-    early &= np.isin(np.asarray(dataset.sample_tasks()), list(cfg.train.start_tasks))
-    return torch.where(torch.from_numpy(early), cfg.train.start_weight, 1.0).double()
+        raise ConfigError(f"train.start_weight and train.task_shares need a dataset that knows each sample's "
+                          f"step and task (swim_demos.DemoDataset), not {type(dataset).__name__}")
+    tasks = np.asarray(dataset.sample_tasks())
+    early = (np.asarray(dataset.sample_steps()) < tr.start_steps) & np.isin(tasks, list(tr.start_tasks))
+    weights = np.where(early, tr.start_weight, 1.0)
+    if tr.task_shares:
+        present = sorted(set(tasks.tolist()))
+        missing = [t for t in present if t not in tr.task_shares]
+        if missing:
+            raise ConfigError(f"train.task_shares has no share for {missing[0]!r}, a task of the data "
+                              f"(tasks in the data: {present})")
+        absent = [t for t in tr.task_shares if t not in present]
+        if absent:
+            raise ConfigError(f"train.task_shares.{absent[0]}: the data has no {absent[0]} samples "
+                              f"(tasks in the data: {present})")
+        total = sum(tr.task_shares.values())
+        for task, share in tr.task_shares.items():
+            mask = tasks == task
+            weights[mask] *= share / total / weights[mask].sum()
+    return torch.from_numpy(weights).double()
 
 
 def train(cfg: SwimVLAConfig, out_dir: str | Path, dataset: Any = None, data_dir: Optional[str | Path] = None,
@@ -209,13 +228,15 @@ def train(cfg: SwimVLAConfig, out_dir: str | Path, dataset: Any = None, data_dir
         net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[dev.index] if dev.type == "cuda" else None)
 
     bs = cfg.train.batch_size
-    if world > 1 and cfg.train.start_weight != 1.0:
-        raise ConfigError("train.start_weight is not supported with several training processes (torchrun)")
+    weights = sample_weights(dataset, cfg)
+    if world > 1 and weights is not None:
+        raise ConfigError("train.start_weight and train.task_shares are not supported with several training "
+                          "processes (torchrun)")
     if world > 1:
         sampler = DistributedSampler(dataset, num_replicas=world, rank=rank, shuffle=True, seed=cfg.train.seed,
                                      drop_last=len(dataset) >= bs * world)
-    elif cfg.train.start_weight != 1.0:
-        sampler = WeightedRandomSampler(start_weights(dataset, cfg), num_samples=len(dataset), replacement=True,
+    elif weights is not None:
+        sampler = WeightedRandomSampler(weights, num_samples=len(dataset), replacement=True,
                                         generator=torch.Generator().manual_seed(cfg.train.seed + start))
     else:
         sampler = RandomSampler(dataset, generator=torch.Generator().manual_seed(cfg.train.seed + start))

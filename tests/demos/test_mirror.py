@@ -125,7 +125,7 @@ def test_start_weighting_reaches_only_the_named_tasks_originals_and_mirrors():
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "policy"))
     from policy_helpers import tiny_config
 
-    from swim_vla.train import start_weights
+    from swim_vla.train import sample_weights
 
     specs = [get_condition("reaching", "train", i) for i in range(6)] + \
         [get_condition("grasping", "train", i) for i in range(6)]
@@ -137,9 +137,9 @@ def test_start_weighting_reaches_only_the_named_tasks_originals_and_mirrors():
     assert len(tasks) == len(m)
     assert tasks[len(base):].tolist() == [specs[ep].task.value for ep in m.kept for _ in range(3)]
     assert {"reaching", "grasping"} <= set(tasks[len(base):].tolist())  # both tasks have kept mirrors
-    w = start_weights(m, tiny_config("swim_vla", **{"train.start_weight": 5.0, "train.start_steps": 2,
+    w = sample_weights(m, tiny_config("swim_vla", **{"train.start_weight": 5.0, "train.start_steps": 2,
                                                     "train.start_tasks": ["reaching"]}))
     want = [5.0 if (t == "reaching" and k < 2) else 1.0 for t, k in zip(tasks, m.sample_steps())]
     assert w.tolist() == want and 5.0 in want
-    both = start_weights(m, tiny_config("swim_vla", **{"train.start_weight": 5.0, "train.start_steps": 2}))
+    both = sample_weights(m, tiny_config("swim_vla", **{"train.start_weight": 5.0, "train.start_steps": 2}))
     assert both.tolist() == [5.0 if k < 2 else 1.0 for k in m.sample_steps()]  # default: every task

@@ -55,14 +55,14 @@ def test_episode_starts_are_drawn_start_weight_times_as_often(packing_dataset, t
     import torch
 
     from swim_demos.dataset import DemoDataset
-    from swim_vla.train import start_weights, train
+    from swim_vla.train import sample_weights, train
 
     ds = DemoDataset(packing_dataset)
     steps = ds.sample_steps()
     assert steps.tolist() == [ds.locate(i)[1] for i in range(len(ds))]  # each sample's step in its episode
     assert ds.sample_tasks().tolist() == [ds.episodes[ds.locate(i)[0]]["task"] for i in range(len(ds))]
     cfg = tiny_config("swim_vla", **{"train.start_weight": 4.0, "train.start_steps": 2})
-    w = start_weights(ds, cfg)
+    w = sample_weights(ds, cfg)
     assert w.tolist() == [4.0 if t < 2 else 1.0 for t in steps]
     draws = torch.multinomial(w, 20000, replacement=True, generator=torch.Generator().manual_seed(0))
     early = float((torch.from_numpy(steps)[draws] < 2).float().mean())
@@ -76,10 +76,10 @@ def test_episode_starts_are_drawn_start_weight_times_as_often(packing_dataset, t
 def test_start_weight_needs_per_sample_steps_and_a_positive_value():
     from swim_vla.configuration_swim_vla import ConfigError
     from swim_vla.synthetic import SyntheticDemoDataset
-    from swim_vla.train import start_weights
+    from swim_vla.train import sample_weights
 
-    with pytest.raises(ConfigError, match="train.start_weight needs a dataset"):
-        start_weights(SyntheticDemoDataset(4), tiny_config("swim_vla", **{"train.start_weight": 3.0}))
+    with pytest.raises(ConfigError, match="train.start_weight and train.task_shares need a dataset"):
+        sample_weights(SyntheticDemoDataset(4), tiny_config("swim_vla", **{"train.start_weight": 3.0}))
     with pytest.raises(ConfigError, match="train.start_weight must be > 0"):
         tiny_config("swim_vla", **{"train.start_weight": 0.0})
     with pytest.raises(ConfigError, match=r"train.start_tasks\[1\] must be one of \['packing', 'reaching', "
@@ -228,3 +228,57 @@ def test_previous_command_reads_the_command_sent_before_the_frame(packing_datase
     with pytest.raises(PolicyInputError, match="NaN"):
         policy.predict(it["image"], it["instruction"], it["tendons"], previous_command=[0.1, float("nan")])
     assert policy.locate(it["image"], it["instruction"], it["tendons"]) is not None  # locate needs none
+
+
+class _Samples:
+    """Per-sample steps and tasks, all that the sampling weights read."""
+
+    def __init__(self, tasks: list[str], steps: list[int]) -> None:
+        self.tasks, self.steps = np.asarray(tasks), np.asarray(steps)
+
+    def sample_tasks(self):
+        return self.tasks
+
+    def sample_steps(self):
+        return self.steps
+
+
+def test_task_shares_set_each_tasks_share_of_the_draws_and_keep_start_weights_within_it():
+    """A corrected dataset has far more grasping samples: ``train.task_shares`` gives every task its
+    share of the draws back, and start_weight still weighs a task's starts against its other samples."""
+    from swim_vla.train import sample_weights
+
+    ds = _Samples(["reaching"] * 10 + ["grasping"] * 90, list(range(10)) + list(range(90)))
+    cfg = tiny_config("swim_vla", **{"train.start_weight": 5.0, "train.start_steps": 2,
+                                     "train.start_tasks": ["reaching"],
+                                     "train.task_shares": {"reaching": 1.0, "grasping": 3.0}})
+    w = sample_weights(ds, cfg).numpy()
+    reach, grasp = ds.tasks == "reaching", ds.tasks == "grasping"
+    assert w.sum() == pytest.approx(1.0)
+    assert w[reach].sum() == pytest.approx(0.25) and w[grasp].sum() == pytest.approx(0.75)
+    assert w[0] == pytest.approx(5 * w[5]) and w[1] == pytest.approx(w[0])  # reaching's starts, 5x
+    assert np.allclose(w[grasp], w[grasp][0])  # grasping's starts are not weighted
+    plain = sample_weights(ds, tiny_config("swim_vla", **{"train.start_weight": 5.0, "train.start_steps": 2,
+                                                           "train.start_tasks": ["reaching"]})).numpy()
+    assert plain[reach].sum() / plain.sum() == pytest.approx(18 / 108)  # without shares: as the data has it
+    assert sample_weights(ds, tiny_config("swim_vla")) is None  # uniform draws
+
+
+def test_task_shares_errors_name_the_task_and_the_key():
+    from swim_vla.configuration_swim_vla import ConfigError
+    from swim_vla.train import sample_weights
+
+    ds = _Samples(["reaching", "grasping"], [0, 0])
+    with pytest.raises(ConfigError, match=r"train.task_shares has no share for 'grasping', a task of the data"):
+        sample_weights(ds, tiny_config("swim_vla", **{"train.task_shares": {"reaching": 1.0}}))
+    with pytest.raises(ConfigError, match=r"train.task_shares.packing: the data has no packing samples"):
+        sample_weights(ds, tiny_config("swim_vla", **{"train.task_shares": {"reaching": 1, "grasping": 1,
+                                                                             "packing": 1}}))
+    with pytest.raises(ConfigError, match=r"train.task_shares.grasp: not a task \(known: \['packing'"):
+        tiny_config("swim_vla", **{"train.task_shares": {"grasp": 1.0}})
+    with pytest.raises(ConfigError, match=r"train.task_shares.reaching must be > 0"):
+        tiny_config("swim_vla", **{"train.task_shares": {"reaching": 0}})
+    with pytest.raises(ConfigError, match=r"train.task_shares.reaching must be a number, got 'half'"):
+        tiny_config("swim_vla", **{"train.task_shares": {"reaching": "half"}})
+    with pytest.raises(ConfigError, match=r"train.task_shares must be a mapping, got \['reaching'\]"):
+        tiny_config("swim_vla", **{"train.task_shares": ["reaching"]})
