@@ -2,7 +2,9 @@
 # every task keeps the share of the draws it has in the shipped training (start weights included),
 # so the corrections' grasping episodes take their batches from grasping alone. Why: trained on the
 # corrected data as it is (grasping 86 % of the draws instead of 76 %), reaching rose to 143/150 but
-# packing fell to 23/50, its direction word ignored (docs/policy.md, "An eighth lever").
+# packing fell to 23/50, its direction word ignored (docs/policy.md, "An eighth lever"). Measured
+# (data/demos_corrected, 44.5 min): packing 50/50, reaching 140/150 (draws 0-2), grasping 156/300
+# against the shipped 50, 130, 156 (held-out phrasings, draw 0: 45 / 41 against 45 / 48).
 name: swim_vla_corrections_shares
 horizon: 15
 action_dim: 2
