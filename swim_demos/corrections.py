@@ -306,7 +306,7 @@ def correct(cfg: CorrectConfig) -> dict[str, Any]:
         entries = rebuild_index(out, [cid for c in conditions  # each source condition, then its corrections
                                       for cid in (c["condition_id"], correction_id(c["condition_id"], identity["policy_sha1"]))])
         write_stats(out, stats_from_disk(out))
-        run = summarize(completed_conditions(out), summaries, wall)
+        run = summarize(completed_conditions(out), summaries, wall, identity["policy_sha1"])
         index_bytes = (out / fmt.EPISODES).read_bytes()
         manifest.update({"status": "complete", "n_episodes": len(entries),
                          "source": {"path": str(source), "fingerprint": src_manifest.get("fingerprint")},
@@ -346,13 +346,22 @@ def _run(jobs: list[Job], cfg: CorrectConfig) -> list[dict[str, Any]]:
         bar.close()
 
 
-def summarize(done: dict[str, dict[str, Any]], summaries: list[dict[str, Any]], wall: float) -> dict[str, Any]:
-    """Per task over every correction condition on disk: policy rollouts and successes, branches
-    planned, episodes recorded and steps added; plus this run's wall time and expert rollouts."""
+def correction_policies(done: dict[str, dict[str, Any]]) -> list[str]:
+    """The policies (SHA-1 prefixes) whose corrections are on disk: one per round of corrections."""
+    return sorted({cid.rsplit(SUFFIX, 1)[1] for cid, meta in done.items() if SUFFIX in cid and "rollouts" in meta})
+
+
+def summarize(done: dict[str, dict[str, Any]], summaries: list[dict[str, Any]], wall: float,
+              policy_sha: str | None = None) -> dict[str, Any]:
+    """Per task over the correction conditions on disk (only ``policy_sha``'s when given: a dataset
+    corrected again holds the earlier rounds too): policy rollouts and successes, branches planned,
+    episodes recorded and steps added; plus this run's wall time and expert rollouts."""
     per_task: dict[str, dict[str, Any]] = {}
     for cid, meta in done.items():
         if "source_condition" not in meta or "rollouts" not in meta:
             continue  # a linked source condition
+        if policy_sha is not None and not cid.endswith(SUFFIX + policy_sha[:8]):
+            continue  # an earlier round's, linked from the source
         row = per_task.setdefault(meta["task"], {"conditions": 0, "policy_rollouts": 0, "policy_successes": 0,
                                                  "planned": 0, "recorded": 0, "steps": 0})
         row["conditions"] += 1
@@ -361,12 +370,16 @@ def summarize(done: dict[str, dict[str, Any]], summaries: list[dict[str, Any]], 
         row["planned"] += int(meta["planned"])
         row["recorded"] += int(meta["recorded"])
         row["steps"] += sum(int(e["length"]) for e in meta["episodes"])
-    return {"per_task": per_task, "wall_seconds": wall, "conditions_this_run": len(summaries),
-            "expert_rollouts_this_run": sum(s["expert_rollouts"] for s in summaries)}
+    out = {"per_task": per_task, "wall_seconds": wall, "conditions_this_run": len(summaries),
+           "expert_rollouts_this_run": sum(s["expert_rollouts"] for s in summaries)}
+    if policy_sha is not None:
+        out["policy_sha1"] = policy_sha
+    return out
 
 
 def format_summary(run: dict[str, Any]) -> str:
-    lines = [f"{'task':10s} {'conds':>5s} {'policy ok':>10s} {'branches':>8s} {'recorded':>8s} {'steps':>6s}"]
+    lines = [f"corrections from policy {run['policy_sha1'][:8]}:"] if run.get("policy_sha1") else []
+    lines.append(f"{'task':10s} {'conds':>5s} {'policy ok':>10s} {'branches':>8s} {'recorded':>8s} {'steps':>6s}")
     for task, r in sorted(run["per_task"].items()):
         lines.append(f"{task:10s} {r['conditions']:5d} {r['policy_successes']:4d}/{r['policy_rollouts']:<5d} "
                      f"{r['planned']:8d} {r['recorded']:8d} {r['steps']:6d}")

@@ -127,7 +127,7 @@ def summary_table(ds: Any, manifest: dict[str, Any], tests: list[dict[str, Any]]
     from swim_demos.generate import tally
     from swim_demos.writer import completed_conditions
 
-    from swim_demos.corrections import summarize as corrections_summary
+    from swim_demos.corrections import correction_policies, summarize as corrections_summary
 
     everything = completed_conditions(ds.root)
     done = {cid: m for cid, m in everything.items() if "source_condition" not in m}  # the expert's slots
@@ -154,13 +154,14 @@ def summary_table(ds: Any, manifest: dict[str, Any], tests: list[dict[str, Any]]
         dmin = min(dmins[task]) if dmins.get(task) else float("nan")
         lines.append(f"| {task} | {t['conditions']} | {t['failed']} | {t['redrawn']} ({t['draws']}) | "
                      f"{len(L)} | {np.mean(L):.1f} | {dmin:.4f} | {acc} | {test} |")
-    corrections = corrections_summary(everything, [], 0.0)["per_task"]
-    if corrections:  # a `swim-flow demos correct` dataset: what it added to the expert's episodes
-        lines += ["", "| task | corrected conditions | policy rollouts ok | branches planned | corrective traj. "
-                  "| their steps |", "|---|---|---|---|---|---|"]
-        for task, c in sorted(corrections.items()):
-            lines.append(f"| {task} | {c['conditions']} | {c['policy_successes']}/{c['policy_rollouts']} | "
-                         f"{c['planned']} | {c['recorded']} | {c['steps']} |")
+    rounds = correction_policies(everything)
+    if rounds:  # a `swim-flow demos correct` dataset: what each round added to the expert's episodes
+        lines += ["", "| policy (SHA-1) | task | corrected conditions | policy rollouts ok | branches planned "
+                  "| corrective traj. | their steps |", "|---|---|---|---|---|---|---|"]
+        for sha in rounds:
+            for task, c in sorted(corrections_summary(everything, [], 0.0, sha)["per_task"].items()):
+                lines.append(f"| {sha} | {task} | {c['conditions']} | {c['policy_successes']}/{c['policy_rollouts']} | "
+                             f"{c['planned']} | {c['recorded']} | {c['steps']} |")
     size = sum(p.stat().st_size for p in ds.root.rglob("*") if p.is_file())
     lines.append("")
     lines.append(f"{len(ds.episodes)} episodes, {len(ds)} samples, {size / 2**20:.1f} MiB, "

@@ -124,7 +124,7 @@ def test_corrections_start_where_the_policy_left_the_body_and_replay(grasp_sourc
 
     table = summary_table(ds, json.loads((out / fmt.MANIFEST).read_text()), [])
     assert "| grasping | 1 | 0 | 0 (1) | 1 |" in table  # the expert's own slot and trajectory
-    assert f"| grasping | 1 | 0/1 | 2 | {row['recorded']} | {row['steps']} |" in table
+    assert f"| {run['policy_sha1'][:8]} | grasping | 1 | 0/1 | 2 | {row['recorded']} | {row['steps']} |" in table
     meta = json.loads((out / corr[0][1]["path"]).parent.joinpath(fmt.CONDITION_META).read_text())
     spec = SceneSpec.from_dict(meta["spec"])
     pol = Policy.load(weak_policy)
@@ -186,3 +186,28 @@ def test_bad_correction_settings_and_entries_name_the_problem(grasp_source, tmp_
     (bad / fmt.EPISODES).write_text(json.dumps(e) + "\n")
     with pytest.raises(fmt.DatasetFormatError, match="start_step must be an integer >= 0"):
         DemoDataset(bad)
+
+
+def test_a_second_round_summarises_its_own_corrections_and_the_report_lists_each_round() -> None:
+    """A dataset corrected again links the first round's corrections from its source: the run's
+    summary counts only its own policy's, and the report has one row per round and task."""
+    from swim_demos.corrections import correction_id, correction_policies, format_summary, summarize
+
+    def meta(task: str, ok: list[bool], planned: int, lengths: list[int]) -> dict:
+        return {"task": task, "source_condition": "c", "rollouts": [{"success": s} for s in ok],
+                "planned": planned, "recorded": len(lengths), "episodes": [{"length": n} for n in lengths]}
+
+    first, second = "a" * 40, "b" * 40
+    done = {"g-1": {"task": "grasping", "episodes": []},  # a source condition
+            correction_id("g-1", first): meta("grasping", [False, True], 3, [30, 20]),
+            correction_id("g-2", first): meta("grasping", [False, False], 5, [10]),
+            correction_id("g-1", second): meta("grasping", [True], 0, [])}
+    assert correction_policies(done) == ["aaaaaaaa", "bbbbbbbb"]
+    run = summarize(done, [{"expert_rollouts": 4}], 60.0, second)
+    assert run["per_task"] == {"grasping": {"conditions": 1, "policy_rollouts": 1, "policy_successes": 1,
+                                            "planned": 0, "recorded": 0, "steps": 0}}
+    assert format_summary(run).splitlines()[0] == "corrections from policy bbbbbbbb:"
+    both = summarize(done, [], 0.0)["per_task"]["grasping"]
+    assert (both["conditions"], both["policy_successes"], both["planned"], both["steps"]) == (3, 2, 8, 60)
+    older = summarize(done, [], 0.0, "aaaaaaaa")["per_task"]["grasping"]
+    assert (older["conditions"], older["policy_rollouts"], older["recorded"]) == (2, 4, 3)
