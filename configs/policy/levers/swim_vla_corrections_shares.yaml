@@ -4,7 +4,8 @@
 # corrected data as it is (grasping 86 % of the draws instead of 76 %), reaching rose to 143/150 but
 # packing fell to 23/50, its direction word ignored (docs/policy.md, "An eighth lever"). Measured
 # (data/demos_corrected, 44.5 min): packing 50/50, reaching 140/150 (draws 0-2), grasping 156/300
-# against the shipped 50, 130, 156 (held-out phrasings, draw 0: 45 / 41 against 45 / 48).
+# against the shipped 50, 130, 156 (held-out phrasings, draw 0: 45 / 41 against 45 / 48). A second
+# round (data/demos_corrected2): packing 38/50, reaching 147/150, grasping 140/300. Not adopted.
 name: swim_vla_corrections_shares
 horizon: 15
 action_dim: 2
