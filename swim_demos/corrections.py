@@ -346,9 +346,15 @@ def _run(jobs: list[Job], cfg: CorrectConfig) -> list[dict[str, Any]]:
         bar.close()
 
 
+def correction_policy(condition_id: str) -> str | None:
+    """The policy (SHA-1 prefix) of a correction condition's id; None for a source condition."""
+    return condition_id.rsplit(SUFFIX, 1)[1] if SUFFIX in condition_id else None
+
+
 def correction_policies(done: dict[str, dict[str, Any]]) -> list[str]:
     """The policies (SHA-1 prefixes) whose corrections are on disk: one per round of corrections."""
-    return sorted({cid.rsplit(SUFFIX, 1)[1] for cid, meta in done.items() if SUFFIX in cid and "rollouts" in meta})
+    return sorted({correction_policy(cid) for cid, meta in done.items()
+                   if correction_policy(cid) and "rollouts" in meta})
 
 
 def summarize(done: dict[str, dict[str, Any]], summaries: list[dict[str, Any]], wall: float,
@@ -360,7 +366,7 @@ def summarize(done: dict[str, dict[str, Any]], summaries: list[dict[str, Any]], 
     for cid, meta in done.items():
         if "source_condition" not in meta or "rollouts" not in meta:
             continue  # a linked source condition
-        if policy_sha is not None and not cid.endswith(SUFFIX + policy_sha[:8]):
+        if policy_sha is not None and correction_policy(cid) != policy_sha[:8]:
             continue  # an earlier round's, linked from the source
         row = per_task.setdefault(meta["task"], {"conditions": 0, "policy_rollouts": 0, "policy_successes": 0,
                                                  "planned": 0, "recorded": 0, "steps": 0})

@@ -178,7 +178,7 @@ def serve(files: list[str | Path], port: int = DEFAULT_PORT, web_viewer_port: in
 
 def cmd_view(args: argparse.Namespace) -> int:
     def on_stop(*_):
-        for s in previous:  # one stop: a second Ctrl-C must not cut the server's shutdown short
+        for s in (signal.SIGINT, signal.SIGTERM):  # one stop: a second Ctrl-C must not cut the shutdown short
             signal.signal(s, signal.SIG_IGN)
         raise KeyboardInterrupt
 
