@@ -48,6 +48,10 @@ def register(subparsers: Any) -> None:
                    help="steps of a failed rollout the expert plans on from (default 8,16,24,32,48)")
     c.add_argument("--policy-seeds", type=_int_list, default=(0, 1), metavar="S,S,...",
                    help="one policy rollout per seed and condition (default 0,1)")
+    c.add_argument("--keep-successes", action="store_true",
+                   help="record the policy's successful rollouts as episodes too (self-imitation)")
+    c.add_argument("--no-branch", action="store_true",
+                   help="plan no expert continuations (with --keep-successes: only the policy's successes)")
     c.add_argument("--conditions", type=int, default=None, help="cap on conditions per task (default: all)")
     c.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     c.add_argument("--seed", type=int, default=0, help="base seed of the experts' search")
@@ -102,8 +106,10 @@ def _correct(args: argparse.Namespace) -> int:
     from swim_demos.corrections import CorrectConfig, correct, format_summary
 
     cfg = CorrectConfig(source=args.source, policy=args.policy, out=args.out,
-                        tasks=tuple(args.task or ("reaching", "grasping")), branch_steps=args.branch_steps,
-                        policy_seeds=args.policy_seeds, seed=args.seed, conditions=args.conditions,
+                        tasks=tuple(args.task or ("reaching", "grasping")),
+                        branch_steps=() if args.no_branch else args.branch_steps,
+                        policy_seeds=args.policy_seeds, keep_successes=args.keep_successes,
+                        seed=args.seed, conditions=args.conditions,
                         workers=args.workers, progress=not args.no_progress)
     try:
         run = correct(cfg)

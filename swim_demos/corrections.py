@@ -11,6 +11,13 @@ commands) as one more episode of that condition. The episode index entry says wh
 (``correction``: the policy, its seed, the branch step) and where it starts (``start_step``,
 ``start_command``: the episode clock and the last command sent, for checkpoints that read them).
 
+Keeping the policy's own successes (``keep_successes``, self-imitation): a rollout that succeeds is
+recorded whole, from reset, as one more episode of its condition (``correction.policy_success``),
+verified on the rendered replay like every continuation. Why: which training condition the policy
+grasps is largely a matter of the noise drawn (docs/policy.md), so its successful rollouts are
+demonstrations from its own state distribution of what works; with no ``branch_steps`` a round
+records only those (filtered behaviour cloning, no expert).
+
 The output is a dataset of its own: the source's condition directories linked (not copied), plus
 one ``<condition>.corrections-<policy>`` directory per source condition (committed atomically like the
 generator's, so a killed run resumes where it stopped). Only training conditions are touched; the
@@ -51,6 +58,7 @@ class CorrectConfig:
     tasks: tuple[str, ...] = ("reaching", "grasping")
     branch_steps: tuple[int, ...] = (8, 16, 24, 32)
     policy_seeds: tuple[int, ...] = (0,)  # one policy rollout per seed and condition
+    keep_successes: bool = False  # record the policy's successful rollouts too (module doc)
     seed: int = 0  # the expert's base seed
     conditions: int | None = None  # cap per task (tests, trials); None = all of the source's
     workers: int = 2
@@ -62,8 +70,10 @@ class CorrectConfig:
                 raise ValueError(f"tasks: unknown task {t!r} (expected one of {', '.join(TASKS)})")
         if not self.tasks:
             raise ValueError("tasks: at least one task is required")
-        if not self.branch_steps or any(int(b) < 1 for b in self.branch_steps):
+        if any(int(b) < 1 for b in self.branch_steps):
             raise ValueError(f"branch_steps: need steps >= 1, got {list(self.branch_steps)}")
+        if not self.branch_steps and not self.keep_successes:
+            raise ValueError("branch_steps: none given and keep_successes is off: nothing would be recorded")
         if not self.policy_seeds:
             raise ValueError("policy_seeds: at least one seed is required")
         if self.workers < 1:
@@ -76,9 +86,12 @@ class CorrectConfig:
 
     def identity(self, source_fingerprint: str, policy_sha: str) -> dict[str, Any]:
         """What must match for a resume (the workers count and the progress bar do not)."""
-        return {"source_fingerprint": source_fingerprint, "policy_sha1": policy_sha,
-                "tasks": sorted(self.tasks), "branch_steps": sorted(int(b) for b in self.branch_steps),
-                "policy_seeds": [int(s) for s in self.policy_seeds], "seed": self.seed}
+        out = {"source_fingerprint": source_fingerprint, "policy_sha1": policy_sha,
+               "tasks": sorted(self.tasks), "branch_steps": sorted(int(b) for b in self.branch_steps),
+               "policy_seeds": [int(s) for s in self.policy_seeds], "seed": self.seed}
+        if self.keep_successes:  # absent when off, so datasets made before the option still resume
+            out["keep_successes"] = True
+        return out
 
 
 def policy_digest(ckpt_dir: str | Path) -> str:
@@ -115,6 +128,8 @@ def _worker_init(policy_dir: str) -> None:
     import torch
 
     torch.set_num_threads(1)
+    if _WORKER.get("policy_dir") != policy_dir:  # in-process runs (workers=1) may change policy
+        _WORKER.pop("policy", None)
     _WORKER["policy_dir"] = policy_dir
 
 
@@ -138,16 +153,17 @@ class Job:
     policy_seeds: tuple[int, ...]
     seed: int
     policy_sha: str  # the policy's digest
+    keep_successes: bool = False
 
 
 def _record(writer: ConditionWriter, env: Any, spec: Any, seq: np.ndarray, t: int) -> tuple[Any, Any, np.ndarray]:
-    """Replay ``seq`` from reset, rendering and recording only from step ``t``; (last observation,
-    verdict, tendon lengths one step before the first recorded one)."""
+    """Replay ``seq`` from reset, rendering and recording only from step ``t`` (0: the whole
+    sequence); (last observation, verdict, tendon lengths one step before the first recorded one)."""
     from swim_demos import sim
 
     renders = env.render_enabled
     try:
-        env.render_enabled = False
+        env.render_enabled = t == 0  # the reset frame is observed only by a whole-episode record
         obs = sim.reset(env, spec)
         before = obs.tendons
         for k in range(t):
@@ -164,6 +180,31 @@ def _record(writer: ConditionWriter, env: Any, spec: Any, seq: np.ndarray, t: in
         env.render_enabled = renders
 
 
+def _record_episode(writer: ConditionWriter, env: Any, spec: Any, job: "Job", seq: np.ndarray, t: int,
+                    policy_seed: int, rollout_seed_: int, policy_success: bool) -> None:
+    """Record ``seq`` from step ``t`` as one episode; it must succeed on the rendered replay."""
+    from swim_demos.experts.base import ExpertPlanError
+
+    obs, result, before = _record(writer, env, spec, seq, t)
+    if not result.success:
+        what = "the policy's successful rollout" if policy_success else f"a continuation from step {t}"
+        raise ExpertPlanError(f"{job.condition_id}: {what} succeeded in its rollout but failed on the "
+                              f"rendered replay ({result.reason})")
+    entry: dict[str, Any] = {"task": job.task, "instruction": spec.instruction, "spec": job.spec,
+                             "source_condition": job.condition_id, "start_step": int(t)}
+    if t > 0:
+        entry.update({"start_command": np.asarray(seq[t - 1], float).tolist(),
+                      "start_prev_tendons": before.tolist()})
+    entry.update({
+        "correction": {"policy_seed": policy_seed, "policy_rollout_seed": rollout_seed_, "branch_step": int(t),
+                       "policy_success": policy_success},
+        "success": True, "success_metrics": fmt.plain_json(result.metrics),
+        "final_tendons": np.asarray(obs.tendons, float).tolist(),
+        "final_anchors": np.asarray(obs.anchors, float).tolist(),
+    })
+    writer.end_episode(obs.image, obs.backbone, entry)
+
+
 def correct_condition(job: Job) -> dict[str, Any]:
     """Roll the policy out on one condition, plan on from its failures, commit what verified."""
     from spirob.scene import SceneSpec
@@ -176,7 +217,7 @@ def correct_condition(job: Job) -> dict[str, Any]:
     expert = get_expert(job.task)
     t0 = time.perf_counter()
     summary: dict[str, Any] = {"condition_id": job.condition_id, "task": job.task, "rollouts": [],
-                               "planned": 0, "recorded": 0, "expert_rollouts": 0}
+                               "planned": 0, "recorded": 0, "kept": 0, "expert_rollouts": 0}
     writer = ConditionWriter(job.out, correction_id(job.condition_id, job.policy_sha))
     sequences: list[list[list[float]]] = []  # each recorded episode's whole sequence from reset
     try:
@@ -187,7 +228,12 @@ def correct_condition(job: Job) -> dict[str, Any]:
             summary["rollouts"].append({"policy_seed": ps, "seed": seed, "success": bool(run.success),
                                         "steps": len(executed)})
             if run.success:
-                continue  # its states are the policy's and it got there: nothing to correct
+                if job.keep_successes:  # its own states, and it got there: a demonstration as it is
+                    _record_episode(writer, env, spec, job, executed.astype(np.float32), 0, ps, seed, True)
+                    summary["recorded"] += 1
+                    summary["kept"] += 1
+                    sequences.append(executed.tolist())
+                continue  # nothing to correct
             for t in job.branch_steps:
                 if t >= len(executed):
                     break
@@ -201,27 +247,12 @@ def correct_condition(job: Job) -> dict[str, Any]:
                     if expert.last_search is not None:
                         summary["expert_rollouts"] += expert.last_search.rollouts
                 seq = np.asarray(seq, np.float32)
-                obs, result, before = _record(writer, env, spec, seq, t)
-                if not result.success:
-                    raise ExpertPlanError(
-                        f"{job.condition_id}: a continuation from step {t} succeeded in the expert's "
-                        f"rollout but failed on the rendered replay ({result.reason})")
-                writer.end_episode(obs.image, obs.backbone, {
-                    "task": job.task, "instruction": spec.instruction, "spec": job.spec,
-                    "source_condition": job.condition_id, "start_step": int(t),
-                    "start_command": np.asarray(seq[t - 1], float).tolist(),
-                    "start_prev_tendons": before.tolist(),
-                    "correction": {"policy_seed": ps, "policy_rollout_seed": seed, "branch_step": int(t),
-                                   "policy_success": False},
-                    "success": True, "success_metrics": fmt.plain_json(result.metrics),
-                    "final_tendons": np.asarray(obs.tendons, float).tolist(),
-                    "final_anchors": np.asarray(obs.anchors, float).tolist(),
-                })
+                _record_episode(writer, env, spec, job, seq, t, ps, seed, False)
                 summary["recorded"] += 1
                 sequences.append(np.asarray(seq, float).tolist())
         writer.commit({"task": job.task, "source_condition": job.condition_id, "spec": job.spec,
                        "rollouts": summary["rollouts"], "planned": summary["planned"],
-                       "recorded": summary["recorded"], "commands": sequences})
+                       "recorded": summary["recorded"], "kept": summary["kept"], "commands": sequences})
     except BaseException:
         writer.abort()
         raise
@@ -298,7 +329,7 @@ def correct(cfg: CorrectConfig) -> dict[str, Any]:
         done = completed_conditions(out)
         conditions = _source_conditions(source, tuple(cfg.tasks), cfg.conditions)
         jobs = [Job(c["condition_id"], c["task"], c["spec"], str(out), tuple(int(b) for b in sorted(cfg.branch_steps)),
-                    tuple(int(s) for s in cfg.policy_seeds), cfg.seed, identity["policy_sha1"])
+                    tuple(int(s) for s in cfg.policy_seeds), cfg.seed, identity["policy_sha1"], cfg.keep_successes)
                 for c in conditions if correction_id(c["condition_id"], identity["policy_sha1"]) not in done]
         t0 = time.perf_counter()
         summaries = _run(jobs, cfg)
@@ -369,12 +400,13 @@ def summarize(done: dict[str, dict[str, Any]], summaries: list[dict[str, Any]], 
         if policy_sha is not None and correction_policy(cid) != policy_sha[:8]:
             continue  # an earlier round's, linked from the source
         row = per_task.setdefault(meta["task"], {"conditions": 0, "policy_rollouts": 0, "policy_successes": 0,
-                                                 "planned": 0, "recorded": 0, "steps": 0})
+                                                 "planned": 0, "recorded": 0, "kept": 0, "steps": 0})
         row["conditions"] += 1
         row["policy_rollouts"] += len(meta["rollouts"])
         row["policy_successes"] += sum(bool(r["success"]) for r in meta["rollouts"])
         row["planned"] += int(meta["planned"])
         row["recorded"] += int(meta["recorded"])
+        row["kept"] += int(meta.get("kept", 0))  # rounds made before keep_successes have none
         row["steps"] += sum(int(e["length"]) for e in meta["episodes"])
     out = {"per_task": per_task, "wall_seconds": wall, "conditions_this_run": len(summaries),
            "expert_rollouts_this_run": sum(s["expert_rollouts"] for s in summaries)}
@@ -385,10 +417,11 @@ def summarize(done: dict[str, dict[str, Any]], summaries: list[dict[str, Any]], 
 
 def format_summary(run: dict[str, Any]) -> str:
     lines = [f"corrections from policy {run['policy_sha1'][:8]}:"] if run.get("policy_sha1") else []
-    lines.append(f"{'task':10s} {'conds':>5s} {'policy ok':>10s} {'branches':>8s} {'recorded':>8s} {'steps':>6s}")
+    lines.append(f"{'task':10s} {'conds':>5s} {'policy ok':>10s} {'branches':>8s} {'recorded':>8s} "
+                 f"{'own':>5s} {'steps':>6s}")
     for task, r in sorted(run["per_task"].items()):
         lines.append(f"{task:10s} {r['conditions']:5d} {r['policy_successes']:4d}/{r['policy_rollouts']:<5d} "
-                     f"{r['planned']:8d} {r['recorded']:8d} {r['steps']:6d}")
+                     f"{r['planned']:8d} {r['recorded']:8d} {r.get('kept', 0):5d} {r['steps']:6d}")
     lines.append(f"this run: {run['conditions_this_run']} conditions, {run['expert_rollouts_this_run']} expert "
                  f"rollouts, {run['wall_seconds'] / 60:.1f} min")
     return "\n".join(lines)

@@ -157,11 +157,11 @@ def summary_table(ds: Any, manifest: dict[str, Any], tests: list[dict[str, Any]]
     rounds = correction_policies(everything)
     if rounds:  # a `swim-flow demos correct` dataset: what each round added to the expert's episodes
         lines += ["", "| policy (SHA-1) | task | corrected conditions | policy rollouts ok | branches planned "
-                  "| corrective traj. | their steps |", "|---|---|---|---|---|---|---|"]
+                  "| corrective traj. | of them the policy's own | their steps |", "|---|---|---|---|---|---|---|---|"]
         for sha in rounds:
             for task, c in sorted(corrections_summary(everything, [], 0.0, sha)["per_task"].items()):
                 lines.append(f"| {sha} | {task} | {c['conditions']} | {c['policy_successes']}/{c['policy_rollouts']} | "
-                             f"{c['planned']} | {c['recorded']} | {c['steps']} |")
+                             f"{c['planned']} | {c['recorded']} | {c['kept']} | {c['steps']} |")
     size = sum(p.stat().st_size for p in ds.root.rglob("*") if p.is_file())
     lines.append("")
     lines.append(f"{len(ds.episodes)} episodes, {len(ds)} samples, {size / 2**20:.1f} MiB, "

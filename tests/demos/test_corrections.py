@@ -124,7 +124,7 @@ def test_corrections_start_where_the_policy_left_the_body_and_replay(grasp_sourc
 
     table = summary_table(ds, json.loads((out / fmt.MANIFEST).read_text()), [])
     assert "| grasping | 1 | 0 | 0 (1) | 1 |" in table  # the expert's own slot and trajectory
-    assert f"| {run['policy_sha1'][:8]} | grasping | 1 | 0/1 | 2 | {row['recorded']} | {row['steps']} |" in table
+    assert f"| {run['policy_sha1'][:8]} | grasping | 1 | 0/1 | 2 | {row['recorded']} | 0 | {row['steps']} |" in table
     meta = json.loads((out / corr[0][1]["path"]).parent.joinpath(fmt.CONDITION_META).read_text())
     spec = SceneSpec.from_dict(meta["spec"])
     pol = Policy.load(weak_policy)
@@ -156,6 +156,56 @@ def test_corrections_start_where_the_policy_left_the_body_and_replay(grasp_sourc
                               tasks=("grasping",), branch_steps=(8,), workers=1, progress=False))
 
 
+SHIPPED = Path(__file__).resolve().parents[2] / "checkpoints" / "swim_vla"
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_kept_successes_are_the_policys_own_rollouts_recorded_whole(grasp_source, tmp_path) -> None:
+    """With ``keep_successes`` and no branch steps a round records exactly the rollouts that
+    succeeded, from reset, with the policy's commands, and each replays to a grasp. The shipped
+    checkpoint grasps this training condition with some of these seeds (2 of 4 when written)."""
+    from spirob.scene import SceneSpec
+    from swim_demos import sim
+    from swim_demos.corrections import CorrectConfig, correct, format_summary, rollout_seed
+    from swim_deploy.virtual_rollout import virtual_rollout
+    from swim_vla.policy import Policy
+
+    out = tmp_path / "kept"
+    seeds = (0, 1, 2, 3)
+    run = correct(CorrectConfig(source=str(grasp_source), policy=str(SHIPPED), out=str(out), tasks=("grasping",),
+                                branch_steps=(), policy_seeds=seeds, keep_successes=True, workers=1,
+                                progress=False))
+    row = run["per_task"]["grasping"]
+    assert row["planned"] == 0 and run["expert_rollouts_this_run"] == 0  # no expert in this round
+    assert row["policy_successes"] >= 1, row  # else the test shows nothing
+    assert row["kept"] == row["recorded"] == row["policy_successes"]
+    assert " own " in format_summary(run).splitlines()[1]
+
+    ds = DemoDataset(out)
+    kept = [(ep, e) for ep, e in enumerate(ds.episodes) if "correction" in e]
+    assert len(kept) == row["kept"] and len(ds.episodes) == 1 + row["kept"]
+    pol = Policy.load(SHIPPED)
+    spec = SceneSpec.from_dict(kept[0][1]["spec"])
+    env = sim.make_env(render=False)
+    for ep, e in kept:
+        c = e["correction"]
+        assert e["start_step"] == 0 and c["policy_success"] is True and c["branch_step"] == 0
+        assert c["policy_rollout_seed"] == rollout_seed(0, spec.condition_id, c["policy_seed"])
+        executed = virtual_rollout(pol, spec, seed=c["policy_rollout_seed"]).commands
+        commands = ds.episode_arrays(ep)["commands"]
+        np.testing.assert_allclose(commands, executed, atol=1e-6)  # the policy's rollout, whole
+        first = ds[ds._starts[ep]]
+        assert first["step"] == 0 and not np.any(first["prev_command"])
+        np.testing.assert_allclose(first["tendons"], sim.reset(env, spec).tendons, atol=1e-6)
+        assert sim.rollout(spec, commands).success
+    from swim_demos.report import summary_table
+
+    table = summary_table(ds, json.loads((out / fmt.MANIFEST).read_text()), [])
+    assert (f"| {run['policy_sha1'][:8]} | grasping | 1 | {row['policy_successes']}/4 | 0 | {row['kept']} | "
+            f"{row['kept']} | {row['steps']} |") in table
+
+
 def test_bad_correction_settings_and_entries_name_the_problem(grasp_source, tmp_path, capsys) -> None:
     from swim_demos.cli import main
     from swim_demos.corrections import CorrectConfig
@@ -164,6 +214,11 @@ def test_bad_correction_settings_and_entries_name_the_problem(grasp_source, tmp_
         CorrectConfig(source=str(grasp_source), policy="p", out=str(grasp_source)).validate()
     with pytest.raises(ValueError, match="branch_steps"):
         CorrectConfig(source="a", policy="p", out="b", branch_steps=(0, 8)).validate()
+    with pytest.raises(ValueError, match="branch_steps: none given and keep_successes is off"):
+        CorrectConfig(source="a", policy="p", out="b", branch_steps=()).validate()
+    CorrectConfig(source="a", policy="p", out="b", branch_steps=(), keep_successes=True).validate()
+    assert main(["demos", "correct", "--source", "a", "--policy", "p", "--out", "b", "--no-branch"]) == 2
+    assert "nothing would be recorded" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["demos", "correct", "--source", "a", "--policy", "p", "--out", "b", "--branch-steps", "8,x"])
     assert "--branch-steps" in capsys.readouterr().err
@@ -205,7 +260,7 @@ def test_a_second_round_summarises_its_own_corrections_and_the_report_lists_each
     assert correction_policies(done) == ["aaaaaaaa", "bbbbbbbb"]
     run = summarize(done, [{"expert_rollouts": 4}], 60.0, second)
     assert run["per_task"] == {"grasping": {"conditions": 1, "policy_rollouts": 1, "policy_successes": 1,
-                                            "planned": 0, "recorded": 0, "steps": 0}}
+                                            "planned": 0, "recorded": 0, "kept": 0, "steps": 0}}
     assert format_summary(run).splitlines()[0] == "corrections from policy bbbbbbbb:"
     both = summarize(done, [], 0.0)["per_task"]["grasping"]
     assert (both["conditions"], both["policy_successes"], both["planned"], both["steps"]) == (3, 2, 8, 60)
