@@ -181,10 +181,12 @@ def _record(writer: ConditionWriter, env: Any, spec: Any, seq: np.ndarray, t: in
 
 
 def _record_episode(writer: ConditionWriter, env: Any, spec: Any, job: "Job", seq: np.ndarray, t: int,
-                    policy_seed: int, rollout_seed_: int, policy_success: bool) -> None:
-    """Record ``seq`` from step ``t`` as one episode; it must succeed on the rendered replay."""
+                    policy_seed: int, rollout_seed_: int) -> None:
+    """Record ``seq`` from step ``t`` as one episode; it must succeed on the rendered replay.
+    ``t`` 0 is a policy's own successful rollout, whole; expert continuations start at a branch step >= 1."""
     from swim_demos.experts.base import ExpertPlanError
 
+    policy_success = t == 0
     obs, result, before = _record(writer, env, spec, seq, t)
     if not result.success:
         what = "the policy's successful rollout" if policy_success else f"a continuation from step {t}"
@@ -229,7 +231,7 @@ def correct_condition(job: Job) -> dict[str, Any]:
                                         "steps": len(executed)})
             if run.success:
                 if job.keep_successes:  # its own states, and it got there: a demonstration as it is
-                    _record_episode(writer, env, spec, job, executed.astype(np.float32), 0, ps, seed, True)
+                    _record_episode(writer, env, spec, job, executed.astype(np.float32), 0, ps, seed)
                     summary["recorded"] += 1
                     summary["kept"] += 1
                     sequences.append(executed.tolist())
@@ -247,7 +249,7 @@ def correct_condition(job: Job) -> dict[str, Any]:
                     if expert.last_search is not None:
                         summary["expert_rollouts"] += expert.last_search.rollouts
                 seq = np.asarray(seq, np.float32)
-                _record_episode(writer, env, spec, job, seq, t, ps, seed, False)
+                _record_episode(writer, env, spec, job, seq, t, ps, seed)
                 summary["recorded"] += 1
                 sequences.append(np.asarray(seq, float).tolist())
         writer.commit({"task": job.task, "source_condition": job.condition_id, "spec": job.spec,
@@ -421,7 +423,7 @@ def format_summary(run: dict[str, Any]) -> str:
                  f"{'own':>5s} {'steps':>6s}")
     for task, r in sorted(run["per_task"].items()):
         lines.append(f"{task:10s} {r['conditions']:5d} {r['policy_successes']:4d}/{r['policy_rollouts']:<5d} "
-                     f"{r['planned']:8d} {r['recorded']:8d} {r.get('kept', 0):5d} {r['steps']:6d}")
+                     f"{r['planned']:8d} {r['recorded']:8d} {r['kept']:5d} {r['steps']:6d}")
     lines.append(f"this run: {run['conditions_this_run']} conditions, {run['expert_rollouts_this_run']} expert "
                  f"rollouts, {run['wall_seconds'] / 60:.1f} min")
     return "\n".join(lines)
