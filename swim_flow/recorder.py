@@ -5,7 +5,8 @@ Entities are ``/<node>/<output>``; each message is one ``rr.log`` row on the tim
 -> Image, 2-D points -> Points2D, 1-D arrays -> Scalars (time series), N-D arrays -> Tensor,
 text -> TextLog, records -> TextDocument (JSON). A blueprint lays the views out. On STOP or
 SIGTERM the queue is drained, the file flushed and per-topic counts written next to it
-(``<file>.counts.json``) and published to the launcher.
+(``<file>.counts.json``) and published to the launcher; a backstop bounds all of that, so the
+recorder cannot outlive a killed launcher.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import signal
 import sys
 import threading
 import time
-from typing import Any
+from typing import Any, Callable
 
 import msgpack
 import numpy as np
@@ -65,6 +66,7 @@ class Recorder:
         self.custom_blueprint = load_blueprint(cfg["blueprint"]) if cfg.get("blueprint") else None
         self.rejected = 0
         self.unrecorded = 0  # received, but still queued when the drain cap ran out
+        self.finished = False  # the file is flushed and the counts written
         self._backlog_warned = BACKLOG_WARN // 2  # warn at BACKLOG_WARN queued, then at each doubling
         self.q: queue.SimpleQueue = queue.SimpleQueue()
         self.stop = threading.Event()
@@ -177,7 +179,7 @@ class Recorder:
                 self.log_one(*item)
                 last_msg = time.monotonic()
             except queue.Empty:
-                pass
+                self.write_counts(incomplete=True)
             now = time.monotonic()
             if now - last_stats > 0.5:
                 stats_pub.put(msgpack.packb({"counts": self.counts}))
@@ -195,13 +197,57 @@ class Recorder:
                               self.unrecorded, self.DRAIN_CAP_S)
                     break
 
-    def finish(self, stats_pub: Any) -> None:
-        self.rec.flush(timeout_sec=10.0)
-        self.rec.disconnect()
+    #: after SIGTERM: the whole finish (drain, flush, counts, closing the session) ends within
+    #: this, or the backstop ends the process (the launcher SIGKILLs after 10 s; when the launcher
+    #: itself was killed nobody would, and a hung flush or close would leave an orphan)
+    FINISH_CAP_S = 9.0
+
+    def write_counts(self, **extra: Any) -> None:
         with open(self.path + ".counts.json", "w") as fh:
             json.dump({"run_id": self.run_id, "counts": self.counts, "rejected": self.rejected,
-                       "unrecorded": self.unrecorded}, fh, indent=1)
+                       "unrecorded": self.unrecorded, **extra}, fh, indent=1)
+
+    def finish(self, stats_pub: Any) -> None:
+        self.rec.flush(timeout_sec=5.0)
+        self.rec.disconnect()
+        self.write_counts()
+        self.finished = True
         stats_pub.put(msgpack.packb({"counts": self.counts, "final": True}))
+
+    def on_backstop(self) -> None:
+        """The finish overran ``FINISH_CAP_S``: say so, and keep the counts if they were not written."""
+        if self.finished:
+            log.warning("closing the Zenoh session hung; exiting (the recording was complete)")
+        else:
+            log.error("did not finish within %.0f s of SIGTERM (the recording's flush hung): "
+                      "the file may miss its last messages", self.FINISH_CAP_S)
+            try:
+                self.write_counts(incomplete=True)
+            except OSError as exc:
+                log.error("could not write %s.counts.json: %s", self.path, exc)
+
+
+class Backstop:
+    """Ends the process ``seconds`` after ``arm()`` unless it exited first; ``on_fire`` runs
+    just before. A thread, so a main thread stuck in native code (a flush, a session close)
+    cannot delay it."""
+
+    def __init__(self, seconds: float, on_fire: Callable[[], None], code: int = 1) -> None:
+        self.seconds, self.on_fire, self.code = seconds, on_fire, code
+        self._timer: threading.Timer | None = None
+
+    def arm(self) -> None:
+        if self._timer is None:
+            self._timer = threading.Timer(self.seconds, self._fire)
+            self._timer.daemon = True
+            self._timer.start()
+
+    def _fire(self) -> None:
+        try:
+            self.on_fire()
+        finally:
+            logging.shutdown()
+            os._exit(self.code)
 
 
 def _jsonable(o: Any) -> Any:
@@ -231,7 +277,13 @@ def main() -> None:
     r = Recorder(cfg)
     # The recorder ignores the nodes' STOP: the launcher SIGTERMs it after the nodes are gone, so
     # what they send while stopping is still recorded; SIGTERM = drain, flush, write counts, exit.
-    signal.signal(signal.SIGTERM, lambda *_: r.stop.set())
+    backstop = Backstop(Recorder.FINISH_CAP_S, r.on_backstop)
+
+    def on_term(*_: Any) -> None:
+        r.stop.set()
+        backstop.arm()
+
+    signal.signal(signal.SIGTERM, on_term)
     session = T.open_session(cfg["zenoh"])
     run = cfg["run_id"]
     sub = session.declare_subscriber(f"{T.PREFIX}/{run}/*/*", r.on_sample)

@@ -26,3 +26,31 @@ def test_backlog_warning_once_per_doubling(tmp_path, caplog: pytest.LogCaptureFi
     assert sum("falling behind" in r.message for r in caplog.records) == 2
     assert rec.q.qsize() == 2 * R.BACKLOG_WARN  # nothing was dropped
     rec.rec.disconnect()
+
+
+HUNG_FINISH = """
+import sys, threading
+from swim_flow import recorder as R
+rec = R.Recorder({"run_id": "hung", "path": sys.argv[1],
+                  "topics": [{"node": "cam", "output": "image", "types": ["image"]}]})
+rec.counts["cam/image"] = 3
+R.Backstop(0.5, rec.on_backstop).arm()
+threading.Event().wait()  # a flush or session close that never returns
+"""
+
+
+def test_backstop_ends_a_hung_finish_and_keeps_the_counts(tmp_path) -> None:
+    """A recorder whose finish hangs (nobody left to SIGKILL it) still exits, and says so."""
+    import json
+    import subprocess
+    import sys
+    import time
+
+    path = tmp_path / "h.rrd"
+    t0 = time.monotonic()
+    p = subprocess.run([sys.executable, "-c", HUNG_FINISH, str(path)], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 1, p.stderr
+    assert time.monotonic() - t0 < 30
+    assert "did not finish within" in p.stderr
+    counts = json.loads((tmp_path / "h.rrd.counts.json").read_text())
+    assert counts["incomplete"] is True and counts["counts"] == {"cam/image": 3}
