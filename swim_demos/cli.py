@@ -34,6 +34,10 @@ def register(subparsers: Any) -> None:
     g.add_argument("--confusers", type=float, default=0.0, metavar="P",
                    help="share of reaching/grasping training layouts whose first distractor has the "
                         "target's colour and another shape (default 0: the paper's sampler)")
+    g.add_argument("--expert", action="append", type=_expert_choice, default=[], metavar="TASK=NAME",
+                   help="another expert for a task (repeatable): grasping=feedback is the closed-loop "
+                        "wrap controller (swim_demos/experts/wrap_feedback.py); default: each task's "
+                        "own expert")
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
     g.set_defaults(func=_generate)
 
@@ -81,13 +85,21 @@ def _generate(args: argparse.Namespace) -> int:
     cfg = GenerateConfig(out=args.out, tasks=tuple(args.task or TASKS), conditions=args.conditions,
                          workers=args.workers, seed=args.seed, n_per_condition=args.per_condition,
                          max_draws=args.max_draws, confusers=args.confusers,
-                         progress=not args.no_progress)
+                         experts=dict(args.expert), progress=not args.no_progress)
     try:
         run = generate(cfg)
     except (ValueError, LookupError, RuntimeError) as exc:
         raise UserError(str(exc)) from exc
     print(format_summary(run, Path(args.out)))
     return 0
+
+
+def _expert_choice(text: str) -> tuple[str, str]:
+    """``TASK=NAME`` for ``--expert`` (the names are checked with the rest of the settings)."""
+    task, sep, name = text.partition("=")
+    if not sep or not task or not name:
+        raise argparse.ArgumentTypeError(f"expected TASK=NAME (e.g. grasping=feedback), got {text!r}")
+    return task.strip(), name.strip()
 
 
 def _int_list(text: str) -> tuple[int, ...]:

@@ -154,6 +154,7 @@ class Job:
     seed: int
     policy_sha: str  # the policy's digest
     keep_successes: bool = False
+    expert: str = "default"  # the expert variant that made the source's demonstrations
 
 
 def _record(writer: ConditionWriter, env: Any, spec: Any, seq: np.ndarray, t: int) -> tuple[Any, Any, np.ndarray]:
@@ -216,7 +217,7 @@ def correct_condition(job: Job) -> dict[str, Any]:
 
     policy, env = _worker_state()
     spec = SceneSpec.from_dict(job.spec)
-    expert = get_expert(job.task)
+    expert = get_expert(job.task, job.expert)
     t0 = time.perf_counter()
     summary: dict[str, Any] = {"condition_id": job.condition_id, "task": job.task, "rollouts": [],
                                "planned": 0, "recorded": 0, "kept": 0, "expert_rollouts": 0}
@@ -321,6 +322,10 @@ def correct(cfg: CorrectConfig) -> dict[str, Any]:
         raise fmt.DatasetFormatError(source / fmt.MANIFEST, f"status is {src_manifest.get('status')!r}, "
                                      "not 'complete': finish `swim-flow demos generate` first")
     identity = cfg.identity(str(src_manifest.get("fingerprint")), policy_digest(cfg.policy))
+    # continuations come from the expert that made the source's demonstrations
+    experts = src_manifest.get("generation", {}).get("identity", {}).get("experts", {})
+    if experts:
+        identity["experts"] = experts
     out.mkdir(parents=True, exist_ok=True)
     with lock_dataset(out):
         manifest = _open_manifest(cfg, identity)
@@ -331,7 +336,8 @@ def correct(cfg: CorrectConfig) -> dict[str, Any]:
         done = completed_conditions(out)
         conditions = _source_conditions(source, tuple(cfg.tasks), cfg.conditions)
         jobs = [Job(c["condition_id"], c["task"], c["spec"], str(out), tuple(int(b) for b in sorted(cfg.branch_steps)),
-                    tuple(int(s) for s in cfg.policy_seeds), cfg.seed, identity["policy_sha1"], cfg.keep_successes)
+                    tuple(int(s) for s in cfg.policy_seeds), cfg.seed, identity["policy_sha1"], cfg.keep_successes,
+                    experts.get(c["task"], "default"))
                 for c in conditions if correction_id(c["condition_id"], identity["policy_sha1"]) not in done]
         t0 = time.perf_counter()
         summaries = _run(jobs, cfg)

@@ -28,7 +28,7 @@ import shutil
 import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
@@ -61,6 +61,8 @@ class GenerateConfig:
     #: Share of reaching/grasping training layouts given a distractor of the target's colour and
     #: another shape (``spirob.sampling.get_condition``); 0 = the paper's sampler.
     confusers: float = 0.0
+    #: task -> expert variant (``experts.base.expert_variants``); absent = the task's default.
+    experts: dict[str, str] = field(default_factory=dict)
     progress: bool = True
 
     def validate(self) -> "GenerateConfig":
@@ -82,7 +84,18 @@ class GenerateConfig:
         from spirob.sampling import check_confusers  # the sampler's own check, one place
 
         check_confusers(self.confusers, self.split)
+        from swim_demos.experts.base import expert_variants
+
+        for task, name in self.experts.items():
+            if task not in TASKS:
+                raise ValueError(f"experts: unknown task {task!r} (expected one of {', '.join(TASKS)})")
+            if name not in expert_variants(task):
+                raise ValueError(f"experts.{task}: unknown expert {name!r} (expected one of "
+                                 f"{', '.join(expert_variants(task))})")
         return self
+
+    def expert_of(self, task: str) -> str:
+        return self.experts.get(task, "default")
 
     def identity(self) -> dict[str, Any]:
         """The settings that must match for a resume to be valid. ``max_draws`` is not one of
@@ -92,6 +105,9 @@ class GenerateConfig:
                  "sampler_seed": self.sampler_seed}
         if self.confusers:  # absent at 0, so datasets made before the option still resume
             ident["confusers"] = self.confusers
+        chosen = {t: n for t, n in sorted(self.experts.items()) if n != "default"}
+        if chosen:  # likewise absent with the default experts
+            ident["experts"] = chosen
         return ident
 
 
@@ -116,6 +132,7 @@ class Job:
     sampler_seed: int = 0
     max_draws: int = 1
     confusers: float = 0.0
+    expert: str = "default"  # the task's expert variant
 
     @property
     def slot(self) -> str:
@@ -165,7 +182,7 @@ def _plan_slot(job: Job, tmin: float, tmax: float) -> SlotPlan:
     slot that fails every draw is reported with its own (first) condition."""
     from swim_demos.experts.base import ExpertPlanError, check_plan, get_expert
 
-    expert = get_expert(job.task)
+    expert = get_expert(job.task, job.expert)
     draws: list[dict[str, Any]] = []
     total: dict[str, Any] = {}
     for k in range(job.max_draws):
@@ -271,7 +288,7 @@ def plan_jobs(cfg: GenerateConfig) -> list[Job]:
         for i, spec in enumerate(specs):
             jobs.append(Job(task, len(jobs), spec.to_dict(), cfg.seed, cfg.n_per_condition, cfg.out,
                             index=i, split=cfg.split, sampler_seed=cfg.sampler_seed, max_draws=n_draws,
-                            confusers=cfg.confusers))
+                            confusers=cfg.confusers, expert=cfg.expert_of(task)))
     return jobs
 
 
@@ -299,7 +316,7 @@ def generate(cfg: GenerateConfig) -> dict[str, Any]:
 
     cfg.validate()
     for task in cfg.tasks:  # fail before any work if a task has no expert (ExpertUnavailable)
-        get_expert(task)
+        get_expert(task, cfg.expert_of(task))
     root = Path(cfg.out)
     root.mkdir(parents=True, exist_ok=True)
     lock = lock_dataset(root)

@@ -20,17 +20,19 @@ import numpy as np
 from swim_demos import format as fmt
 
 
-def expert_test_success(task: str, n: int | None, seed: int = 0, workers: int = 2) -> dict[str, Any]:
-    """Plan one sequence per test condition, roll it out without rendering, check success."""
+def expert_test_success(task: str, n: int | None, seed: int = 0, workers: int = 2,
+                        expert: str = "default") -> dict[str, Any]:
+    """Plan one sequence per test condition, roll it out without rendering, check success
+    (``expert``: the variant the dataset was generated with)."""
     from spirob.sampling import sample_conditions
     from swim_demos.experts.base import ExpertUnavailable, get_expert
 
     try:
-        get_expert(task)
+        get_expert(task, expert)
     except ExpertUnavailable as exc:
-        return {"task": task, "available": False, "reason": str(exc)}
+        return {"task": task, "expert": expert, "available": False, "reason": str(exc)}
     specs = sample_conditions(task, "test", n=n)
-    jobs = [(task, s.to_dict(), seed) for s in specs]
+    jobs = [(task, s.to_dict(), seed, expert) for s in specs]
     t0 = time.perf_counter()
     if workers > 1 and len(jobs) > 1:
         with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
@@ -38,20 +40,20 @@ def expert_test_success(task: str, n: int | None, seed: int = 0, workers: int = 
     else:
         results = [_test_one(j) for j in jobs]
     ok = sum(r["success"] for r in results)
-    return {"task": task, "available": True, "n": len(results), "successes": ok,
+    return {"task": task, "expert": expert, "available": True, "n": len(results), "successes": ok,
             "success_rate": ok / len(results) if results else None,
             "seconds": time.perf_counter() - t0, "failures": [r for r in results if not r["success"]][:10]}
 
 
-def _test_one(job: tuple[str, dict[str, Any], int]) -> dict[str, Any]:
+def _test_one(job: tuple[str, dict[str, Any], int, str]) -> dict[str, Any]:
     from spirob.scene import SceneSpec
     from swim_demos import sim
     from swim_demos.experts.base import ExpertPlanError, get_expert
     from swim_demos.generate import condition_seed
 
-    task, spec_d, seed = job
+    task, spec_d, seed, variant = job
     spec = SceneSpec.from_dict(spec_d)
-    expert = get_expert(task)
+    expert = get_expert(task, variant)
     try:
         (cmds,) = expert.plan(spec, np.random.default_rng(condition_seed(seed, spec.condition_id)), n=1)
     except ExpertPlanError as exc:
@@ -185,11 +187,13 @@ def make_report(root: str | Path, out: str | Path | None = None, test_conditions
     sheet = contact_sheet(ds, out / "contact_sheet.png")
     tests: list[dict[str, Any]] = []
     if test_conditions != 0:
+        experts = manifest.get("generation", {}).get("identity", {}).get("experts", {})
         for task in sorted({e["task"] for e in ds.episodes}):
-            r = expert_test_success(task, test_conditions, seed=seed, workers=workers)
+            r = expert_test_success(task, test_conditions, seed=seed, workers=workers,
+                                    expert=experts.get(task, "default"))
             tests.append(r)
             if r.get("available"):
-                print(f"expert test success {task}: {r['successes']}/{r['n']} "
+                print(f"expert test success {task} ({r['expert']} expert): {r['successes']}/{r['n']} "
                       f"({100 * r['success_rate']:.0f}%) in {r['seconds']:.1f} s")
     table = summary_table(ds, manifest, tests)
     (out / "summary.md").write_text("# Demonstration dataset report\n\n" + table + "\n\n"

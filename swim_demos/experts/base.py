@@ -168,6 +168,15 @@ _REGISTRY: dict[str, str] = {
     Task.GRASPING.value: "swim_demos.experts.grasping:GraspingExpert",
 }
 _FACTORIES: dict[str, Callable[[], Expert]] = {}
+#: Other experts a task can be generated with (``--expert TASK=NAME``); the registry's is "default".
+_VARIANTS: dict[str, dict[str, str]] = {
+    Task.GRASPING.value: {"feedback": "swim_demos.experts.wrap_feedback:FeedbackGraspingExpert"},
+}
+
+
+def expert_variants(task: Task | str) -> tuple[str, ...]:
+    """The expert names a task accepts: "default" (the registry's) and its variants."""
+    return ("default", *_VARIANTS.get(Task(task).value, {}))
 
 
 def register_expert(task: Task | str, factory: Callable[[], Expert]) -> None:
@@ -175,24 +184,32 @@ def register_expert(task: Task | str, factory: Callable[[], Expert]) -> None:
     _FACTORIES[Task(task).value] = factory
 
 
-def get_expert(task: Task | str) -> Expert:
-    """A fresh expert for ``task``; ``ExpertUnavailable`` if none is implemented yet."""
+def get_expert(task: Task | str, variant: str = "default") -> Expert:
+    """A fresh expert for ``task`` (``variant``: one of ``expert_variants(task)``);
+    ``ExpertUnavailable`` if none is implemented yet."""
     key = Task(task).value
-    if key in _FACTORIES:
+    if variant != "default":
+        if variant not in _VARIANTS.get(key, {}):
+            raise ExpertUnavailable(f"no expert {variant!r} for task {key!r} (expected one of "
+                                    f"{', '.join(expert_variants(key))})")
+        ref = _VARIANTS[key][variant]
+    elif key in _FACTORIES:
         return _FACTORIES[key]()
-    mod_name, cls_name = _REGISTRY[key].split(":")
+    else:
+        ref = _REGISTRY[key]
+    mod_name, cls_name = ref.split(":")
     try:
         module = importlib.import_module(mod_name)
     except ModuleNotFoundError as exc:
         if exc.name == mod_name:
-            raise ExpertUnavailable(f"no expert for task {key!r} yet (expected {_REGISTRY[key]})") from None
+            raise ExpertUnavailable(f"no expert for task {key!r} yet (expected {ref})") from None
         raise
     cls = getattr(module, cls_name, None)
     if cls is None:
         raise ExpertUnavailable(f"{mod_name} defines no {cls_name}")
     expert = cls()
     if not isinstance(expert, Expert):
-        raise TypeError(f"{_REGISTRY[key]} does not implement the Expert protocol (task, last_search, plan)")
+        raise TypeError(f"{ref} does not implement the Expert protocol (task, last_search, plan)")
     return expert
 
 
