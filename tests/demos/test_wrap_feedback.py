@@ -152,3 +152,34 @@ def test_cli_names_a_bad_expert_option(tmp_path) -> None:
     r = run("--expert", "grasping=closed", "--task", "grasping", "--conditions", "1")
     assert r.returncode == 2 and "unknown expert 'closed'" in r.stderr
     assert not (tmp_path / "d" / "conditions").exists()
+
+
+def test_a_feedback_dataset_replays_reports_its_expert_and_refuses_a_default_resume(tmp_path, capsys) -> None:
+    import json
+
+    from spirob.scene import SceneSpec
+    from swim_demos import format as fmt
+    from swim_demos.cli import main
+    from swim_demos.dataset import DemoDataset
+    from swim_demos.writer import completed_conditions
+
+    out = tmp_path / "fb"
+    args = ["demos", "generate", "--out", str(out), "--task", "grasping", "--conditions", "1",
+            "--workers", "1", "--expert", "grasping=feedback", "--no-progress"]
+    assert main(args) == 0
+    manifest = json.loads((out / fmt.MANIFEST).read_text())
+    assert manifest["generation"]["identity"]["experts"] == {"grasping": "feedback"}
+    ds = DemoDataset(out)
+    (meta,) = completed_conditions(out).values()
+    spec = SceneSpec.from_dict(meta["spec"])
+    assert len(ds.episodes) == 4
+    for i, e in enumerate(ds.episodes):
+        assert e["expert"]["search"]["extra"]["controller"] == "wrap_feedback"
+        assert sim.rollout(spec, ds.episode_arrays(i)["commands"]).success
+    rep = tmp_path / "rep"
+    assert main(["demos", "report", str(out), "--out", str(rep), "--test-conditions", "1", "--workers", "1"]) == 0
+    (test,) = json.loads((rep / "expert_test.json").read_text())
+    assert test["expert"] == "feedback" and test["n"] == 1
+    capsys.readouterr()
+    assert main(args[:-3] + ["--no-progress"]) == 2  # the same folder with the default expert
+    assert "was generated with" in capsys.readouterr().err
