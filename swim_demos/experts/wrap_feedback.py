@@ -33,6 +33,7 @@ import numpy as np
 
 from spirob.scene import SceneSpec, Task
 from swim_demos.experts.base import ExpertPlanError, MAX_STEPS, SearchStats, min_distance, select_distinct
+from swim_demos.experts.search import gated
 
 DIM = 10
 MAX_RELEASES = 3
@@ -46,10 +47,6 @@ LOCAL_STD = 0.12
 
 def _log_range(u: float, lo: float, hi: float) -> float:
     return math.exp(math.log(lo) + u * (math.log(hi) - math.log(lo)))
-
-
-def _gated(u: float, threshold: float) -> float:
-    return max(0.0, (u - threshold) / (1.0 - threshold))
 
 
 @dataclass
@@ -70,11 +67,11 @@ class WrapController:
         x = np.clip(np.asarray(self.x, np.float64), 0.0, 1.0)
         if x.shape != (DIM,):
             raise ValueError(f"WrapController.x: expected {DIM} parameters, got shape {x.shape}")
-        self.swing = 0.08 * _gated(x[0], 0.4)
+        self.swing = 0.08 * gated(x[0], 0.4)
         self.swing_steps = 2 + int(round(6 * x[1]))
         self.approach_rate = _log_range(x[2], 0.004, 0.03)
         self.wrap_rate = _log_range(x[3], 0.001, 0.015)
-        self.cocontraction = 0.05 * _gated(x[4], 0.3)
+        self.cocontraction = 0.05 * gated(x[4], 0.3)
         self.window = 2 + int(round(3 * x[5]))
         self.release_level = 0.7 * x[6]
         self.release_steps = 1 + int(round(4 * x[7]))
