@@ -4,7 +4,10 @@
 # the shipped training's draws (as swim_vla_own_successes.yaml), so that only the grasping expert
 # differs. Why: the policy misses the grasps whose set of grasping sequences is narrow for the
 # profile expert (docs/policy.md, "Which grasps the policy misses"); a controller that switches
-# on contact and stalls has a wider basin and commands that follow what the body does.
+# on contact and stalls has a wider basin (test bound 82/100 against 74; n=4 acceptance 11.8 %
+# against 8.8 %). Measured (55.7 min): packing 50/50, reaching 133/150, grasping 149/300 (draws
+# 0-2) against the shipped 50, 130, 156; held-out phrasings 46 / 41 (45 / 48). Not adopted
+# (docs/policy.md, "An eleventh lever").
 name: swim_vla_feedback_expert
 horizon: 15
 action_dim: 2
