@@ -3,6 +3,8 @@
 # swim_vla_previous_command.yaml). Why: the policy trained on the controller's grasps learnt its
 # start but not its release at a stall, and a stall is high drive with a wrap that does not grow:
 # the image shows the wrap, the last command the drive (docs/policy.md, "An eleventh lever").
+# Measured (52.2 min): packing 50/50, reaching 131/150, grasping 146/300 (draws 0-2; shipped 156),
+# held-out phrasings 47 / 49. Not adopted.
 name: swim_vla_feedback_expert_previous_command
 previous_command: true
 horizon: 15
