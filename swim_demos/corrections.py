@@ -323,7 +323,7 @@ def correct(cfg: CorrectConfig) -> dict[str, Any]:
                                      "not 'complete': finish `swim-flow demos generate` first")
     identity = cfg.identity(str(src_manifest.get("fingerprint")), policy_digest(cfg.policy))
     # continuations come from the expert that made the source's demonstrations
-    experts = src_manifest.get("generation", {}).get("identity", {}).get("experts", {})
+    experts = fmt.dataset_experts(src_manifest)
     if experts:
         identity["experts"] = experts
     out.mkdir(parents=True, exist_ok=True)

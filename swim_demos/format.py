@@ -209,6 +209,11 @@ def encode_png(rgb: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
+def dataset_experts(manifest: dict[str, Any]) -> dict[str, str]:
+    """task -> the expert variant a dataset was made with (only the non-default ones)."""
+    return dict(manifest.get("generation", {}).get("identity", {}).get("experts", {}))
+
+
 def check_manifest(root: Path) -> dict[str, Any]:
     """Read ``manifest.json`` and refuse other formats/versions with a message naming the file."""
     path = root / MANIFEST

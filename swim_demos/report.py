@@ -187,7 +187,7 @@ def make_report(root: str | Path, out: str | Path | None = None, test_conditions
     sheet = contact_sheet(ds, out / "contact_sheet.png")
     tests: list[dict[str, Any]] = []
     if test_conditions != 0:
-        experts = manifest.get("generation", {}).get("identity", {}).get("experts", {})
+        experts = fmt.dataset_experts(manifest)
         for task in sorted({e["task"] for e in ds.episodes}):
             r = expert_test_success(task, test_conditions, seed=seed, workers=workers,
                                     expert=experts.get(task, "default"))

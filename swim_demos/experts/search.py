@@ -200,10 +200,7 @@ def run_search(spec: Any, family: ProfileFamily, rng: np.random.Generator, n: in
     env = sim.physics_env()
     tmin, tmax = sim.torque_range(env)
     thr = min_distance(tmax, tmin)
-    # sequences are returned as float32: clip to the largest float32 inside the range, or a
-    # command at exactly torque_max (0.15 -> 0.15000001) fails the env's range check on replay
-    top32 = np.float32(tmax)
-    top = float(top32) if float(top32) <= tmax else float(np.nextafter(top32, np.float32(tmin)))
+    top = float32_top(tmin, tmax)
     mean, std = np.full(family.dim, 0.5), np.full(family.dim, 0.5)
     history: list[Candidate] = []
     pool: list[Candidate] = []
@@ -284,6 +281,13 @@ def run_search(spec: Any, family: ProfileFamily, rng: np.random.Generator, n: in
 
 
 # ----- profile primitives ------------------------------------------------------------------------
+
+def float32_top(tmin: float, tmax: float) -> float:
+    """The largest float32 inside [tmin, tmax]: sequences are returned as float32, and a command at
+    exactly torque_max (0.15 -> 0.15000001) would fail the env's range check on replay."""
+    top32 = np.float32(tmax)
+    return float(top32) if float(top32) <= tmax else float(np.nextafter(top32, np.float32(tmin)))
+
 
 def ramp(peak: float, steps: int, gamma: float = 1.0, start: float = 0.0) -> np.ndarray:
     """``steps`` values rising from ``start`` to ``peak`` along (k/steps)^gamma (last = peak)."""

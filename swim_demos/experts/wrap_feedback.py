@@ -33,7 +33,7 @@ import numpy as np
 
 from spirob.scene import SceneSpec, Task
 from swim_demos.experts.base import ExpertPlanError, MAX_STEPS, SearchStats, min_distance, select_distinct
-from swim_demos.experts.search import gated
+from swim_demos.experts.search import float32_top, gated
 
 DIM = 10
 MAX_RELEASES = 3
@@ -183,8 +183,7 @@ class FeedbackGraspingExpert:
         _, side, _, _ = qsm.target_side_gaps(spec.target)
         env = sim.physics_env()
         tmin, tmax = sim.torque_range(env)
-        top = float(np.float32(tmax)) if float(np.float32(tmax)) <= tmax else float(
-            np.nextafter(np.float32(tmax), np.float32(tmin)))
+        top = float32_top(tmin, tmax)
         thr = min_distance(tmax, tmin)
         pool: list[np.ndarray] = []
         params: list[np.ndarray] = []
