@@ -106,6 +106,16 @@ def min_distance(torque_max: float, torque_min: float = 0.0) -> float:
     return DISTINCT_FRACTION * (torque_max - torque_min)
 
 
+def distance_matrix(candidates: list[np.ndarray]) -> np.ndarray:
+    """Symmetric (m, m) ``sequence_distance`` between every pair of candidates."""
+    m = len(candidates)
+    dist = np.zeros((m, m))
+    for i in range(m):
+        for j in range(i + 1, m):
+            dist[i, j] = dist[j, i] = sequence_distance(candidates[i], candidates[j])
+    return dist
+
+
 def select_distinct(candidates: list[np.ndarray], n: int, threshold: float,
                     rng: np.random.Generator | None = None) -> list[int] | None:
     """Greedy farthest-point choice of ``n`` candidates with all pairwise distances >= threshold.
@@ -116,10 +126,7 @@ def select_distinct(candidates: list[np.ndarray], n: int, threshold: float,
     if len(candidates) < n:
         return None
     m = len(candidates)
-    dist = np.zeros((m, m))
-    for i in range(m):
-        for j in range(i + 1, m):
-            dist[i, j] = dist[j, i] = sequence_distance(candidates[i], candidates[j])
+    dist = distance_matrix(candidates)
     starts = list(range(m)) if rng is None else list(rng.permutation(m))
     for start in starts[: min(m, 8)]:
         chosen = [int(start)]
@@ -130,6 +137,32 @@ def select_distinct(candidates: list[np.ndarray], n: int, threshold: float,
             if d[k] < threshold:
                 break
             chosen.append(k)
+        if len(chosen) == n:
+            return chosen
+    return None
+
+
+def select_compact(candidates: list[np.ndarray], n: int, threshold: float) -> list[int] | None:
+    """``n`` candidates with all pairwise distances >= threshold, as *alike* as that allows.
+
+    Starting from the earliest candidates (a search that samples near a canonical profile finds
+    those first), each step adds the candidate whose farthest distance to the chosen ones is
+    smallest among those still ``threshold`` from all of them. The opposite of
+    ``select_distinct``: demonstrations of one condition that differ only as much as they must.
+    Returns indices into ``candidates`` or None if no such subset was found greedily.
+    """
+    m = len(candidates)
+    if m < n:
+        return None
+    dist = distance_matrix(candidates)
+    for start in range(min(m, 8)):
+        chosen = [start]
+        while len(chosen) < n:
+            near = dist[:, chosen]
+            ok = [k for k in range(m) if k not in chosen and near[k].min() >= threshold]
+            if not ok:
+                break
+            chosen.append(min(ok, key=lambda k: near[k].max()))
         if len(chosen) == n:
             return chosen
     return None
@@ -170,7 +203,8 @@ _REGISTRY: dict[str, str] = {
 _FACTORIES: dict[str, Callable[[], Expert]] = {}
 #: Other experts a task can be generated with (``--expert TASK=NAME``); the registry's is "default".
 _VARIANTS: dict[str, dict[str, str]] = {
-    Task.GRASPING.value: {"feedback": "swim_demos.experts.wrap_feedback:FeedbackGraspingExpert"},
+    Task.GRASPING.value: {"feedback": "swim_demos.experts.wrap_feedback:FeedbackGraspingExpert",
+                          "canonical": "swim_demos.experts.grasping:CanonicalGraspingExpert"},
 }
 
 

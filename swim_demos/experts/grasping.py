@@ -23,6 +23,15 @@ fraction of the peak and a second ramp to the drive limit. Parameters x in [0, 1
 
 Rollouts stop early at a wrap that survives a 3-step hold (``search.rollout``).
 
+The canonical variant (``CanonicalGraspingExpert``, ``--expert grasping=canonical``): the same
+family without the swing and the pre-curl (every grasp starts with the same slight lean away that
+the building co-contraction gives, not with a swing of its own size and length), sampled near one
+canonical profile first, and the four demonstrations chosen as alike as the distinctness threshold
+allows (``select_compact``). Why: in the default dataset the four demonstrations of a condition
+start from one identical frame, yet 85 of 148 conditions mix grasps that swing away first with
+grasps that do not, and 97 mix grasps with and without a release; a policy sees only the frame, so
+it has to guess which of them it is in, chunk after chunk.
+
 Branching at the stall (``GraspProfiles.tails``, ``SearchConfig.branch_min_score``): a rollout
 that came within ~30 deg of a grasp (score >= 355: >= 3 links and a ~265 deg wrap) is continued
 from its best step, not from where the profile planned its release: hold there while pulling
@@ -34,7 +43,7 @@ failed (40-rollout search, 3 near misses each): 4 got verified continuations.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -54,6 +63,9 @@ TAIL_HOLD_STEPS = 6
 TAIL_RELEASES = ((0.0, 0.006), (0.0, 0.015), (0.3, 0.006), (0.3, 0.015))
 #: Score (grasp_score) from which a failed rollout is branched: >= 3 links and ~265 deg.
 BRANCH_MIN_SCORE = 355.0
+#: The grasping experts' search: 120 rollouts, co-contraction variants clipped at the drive limit,
+#: near misses branched.
+GRASP_SEARCH = SearchConfig(max_rollouts=120, lift_clip=True, branch_min_score=BRANCH_MIN_SCORE)
 
 
 @dataclass
@@ -118,6 +130,33 @@ class GraspProfiles:
         return out
 
 
+#: The canonical profile: the median of the parameters that grasped 32 training conditions when
+#: sampled uniformly without swing and pre-curl (185 successes): no swing, no pre-curl, a 2-step
+#: onset delay, co-contraction ~45 mN m, a slowish ramp (~2.4 mN m/step, shape 1.3) to 64 % of the
+#: way from contact to the drive limit, then a release to half the peak for 4 steps and a re-wrap
+#: (used only if the ramp stalls: rollouts end at a held wrap).
+CANONICAL_X = np.array([0.0, 0.5, 0.0, 0.26, 0.64, 0.9, 0.5, 0.56, 0.54, 0.71, 0.63, 0.62])
+#: Spread of the canonical variant's fresh samples round ``CANONICAL_X`` (x units).
+CANONICAL_STD = 0.15
+
+
+@dataclass
+class CanonicalGraspProfiles(GraspProfiles):
+    """``GraspProfiles`` without the swing and the pre-curl, sampled round ``CANONICAL_X``.
+
+    The co-contraction still builds faster than the slow ramp for the first steps, so the body
+    leans slightly away before it wraps: that lean is needed (capping the passive drive at the
+    active one, measured on 12 training conditions, leaves 10 without a grasp in 120 rollouts)."""
+
+    def build(self, x: np.ndarray) -> np.ndarray:
+        x = np.array(x, np.float64)
+        x[0] = x[2] = 0.0  # no swing away, no pre-curl
+        return super().build(x)
+
+    def sample(self, rng: np.random.Generator) -> np.ndarray:
+        return np.clip(CANONICAL_X + CANONICAL_STD * rng.standard_normal(self.dim), 0.0, 1.0)
+
+
 def grasp_score(res) -> float:
     """Progress towards a grasp: wrap angle plus a bonus for enough touching links."""
     return res.metrics["wrap_deg"] + 30.0 * min(res.metrics["contact_links"], 3.0)
@@ -133,10 +172,12 @@ class GraspingExpert:
 
     task = Task.GRASPING
 
-    def __init__(self, config: SearchConfig = SearchConfig(max_rollouts=120, lift_clip=True,
-                                                           branch_min_score=BRANCH_MIN_SCORE)):
+    def __init__(self, config: SearchConfig = GRASP_SEARCH):
         self.config = config.validate()
         self.last_search: SearchStats | None = None
+
+    #: The profile family the search samples (the canonical variant overrides it).
+    family_class: type[GraspProfiles] = GraspProfiles
 
     def profiles(self, spec: SceneSpec) -> GraspProfiles:
         from swim_demos import sim
@@ -147,7 +188,7 @@ class GraspingExpert:
         touching = np.nonzero(gaps <= 0.0)[0]
         k = idx[touching[0]] if touching.size else idx[int(np.argmin(gaps))]
         tmax = sim.torque_range()[1]
-        return GraspProfiles(side, float(abs(qs.torques[k])), tmax)
+        return self.family_class(side, float(abs(qs.torques[k])), tmax)
 
     def plan(self, spec: SceneSpec, rng: np.random.Generator, n: int = 4,
              prefix: np.ndarray | None = None) -> list[np.ndarray]:
@@ -163,3 +204,13 @@ class GraspingExpert:
 
         return run_search(spec, family, rng, n, grasp_score, self.config, stats,
                           check=enough_contacts, label="grasping expert", prefix=prefix)
+
+
+class CanonicalGraspingExpert(GraspingExpert):
+    """``Expert`` for grasping whose demonstrations are consistent (module docstring, canonical
+    variant): ``CanonicalGraspProfiles`` and a compact choice of the four."""
+
+    family_class = CanonicalGraspProfiles
+
+    def __init__(self, config: SearchConfig = replace(GRASP_SEARCH, selection="compact")):
+        super().__init__(config)

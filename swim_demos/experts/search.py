@@ -33,15 +33,22 @@ from typing import Any, Callable, Protocol
 
 import numpy as np
 
-from swim_demos.experts.base import ExpertPlanError, MAX_STEPS, SearchStats, min_distance, select_distinct
+from swim_demos.experts.base import (ExpertPlanError, MAX_STEPS, SearchStats, min_distance, select_compact,
+                                    select_distinct)
 
 
+#: ``SearchConfig.selection``: how the ``n`` demonstrations are chosen among the successes.
+SELECTIONS = {"diverse": select_distinct, "compact": select_compact}
 #: Steps over which a continuation moves from the prefix's last command onto its profile.
 CONTINUATION_BLEND = 3
 
 
 class ProfileFamily(Protocol):
-    """Parametric torque profiles of one expert."""
+    """Parametric torque profiles of one expert.
+
+    Optional: ``sample(rng) -> x``, where fresh samples come from (default: uniform on [0, 1]^dim;
+    a family with a canonical profile samples near it), and ``tails`` (below).
+    """
 
     dim: int
 
@@ -73,6 +80,10 @@ class SearchConfig:
     branch_min_score: float | None = None
     #: At most this many near misses are branched per search (each costs len(tails) rollouts).
     branch_sources: int = 3
+    #: How the ``n`` demonstrations are chosen among the successes: "diverse" (farthest apart,
+    #: ``select_distinct``) or "compact" (as alike as the distinctness threshold allows,
+    #: ``select_compact``).
+    selection: str = "diverse"
 
     def validate(self) -> "SearchConfig":
         for name in ("batch", "max_rollouts", "hold"):
@@ -84,6 +95,8 @@ class SearchConfig:
             raise ValueError("SearchConfig.local_std / cem_min_std: must be > 0")
         if self.branch_sources < 0:
             raise ValueError(f"SearchConfig.branch_sources: must be >= 0, got {self.branch_sources}")
+        if self.selection not in SELECTIONS:
+            raise ValueError(f"SearchConfig.selection: must be one of {', '.join(SELECTIONS)}, got {self.selection!r}")
         return self
 
 
@@ -118,6 +131,10 @@ class Continuation:
     @property
     def tails(self):
         return getattr(self.base, "tails", None)  # appended at a near miss's own best step
+
+    @property
+    def sample(self):
+        return getattr(self.base, "sample", None)  # the base family's prior, if it has one
 
 
 @dataclass
@@ -210,6 +227,8 @@ def run_search(spec: Any, family: ProfileFamily, rng: np.random.Generator, n: in
     branches: list[Candidate] = []  # queued continuations of near misses (run first)
     n_sources = 0
     tails = getattr(family, "tails", None)
+    fresh = getattr(family, "sample", None) or (lambda r: r.random(family.dim))
+    select = SELECTIONS[cfg.selection]
     while stats.rollouts < cfg.max_rollouts:
         batch: list[Candidate] = branches[: cfg.batch]  # near-miss continuations go first
         del branches[: cfg.batch]
@@ -227,7 +246,7 @@ def run_search(spec: Any, family: ProfileFamily, rng: np.random.Generator, n: in
                         batch.append(Candidate(None, seq, origin="cocontraction"))
                 break
             while len(batch) < cfg.batch // 2:  # fresh samples keep the pool diverse
-                x = rng.random(family.dim)
+                x = fresh(rng)
                 batch.append(Candidate(x, family.build(x)))
             while len(batch) < cfg.batch:
                 src = pool[int(rng.integers(len(pool)))]
@@ -237,7 +256,7 @@ def run_search(spec: Any, family: ProfileFamily, rng: np.random.Generator, n: in
         else:
             for _ in range(cfg.batch):
                 x = np.clip(mean + std * rng.standard_normal(family.dim), 0, 1) if history \
-                    else rng.random(family.dim)
+                    else fresh(rng)
                 batch.append(Candidate(x, family.build(x)))
         for c in batch:
             if stats.rollouts >= cfg.max_rollouts:
@@ -260,7 +279,7 @@ def run_search(spec: Any, family: ProfileFamily, rng: np.random.Generator, n: in
                     seq = np.concatenate([prefix, np.asarray(tail, np.float64)])[: MAX_STEPS - cfg.hold]
                     branches.append(Candidate(None, seq, origin="branch"))
         if len(pool) >= n:
-            chosen = select_distinct([c.accepted for c in pool], n, thr)
+            chosen = select([c.accepted for c in pool], n, thr)
             if chosen is not None:
                 break
         if not pool:  # CEM update on the scored candidates
