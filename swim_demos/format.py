@@ -230,9 +230,10 @@ def check_manifest(root: Path) -> dict[str, Any]:
     return manifest
 
 
-def fingerprint_of(index_bytes: bytes) -> str:
-    """Dataset identity: hash of the index, which carries a content hash of every episode."""
+def fingerprint_of(index_bytes: bytes, format_name: str = FORMAT_NAME, version: int = FORMAT_VERSION) -> str:
+    """Dataset identity: hash of the index, which carries a content hash of every episode (of
+    another format's index too, e.g. grounding scenes, named by ``format_name``/``version``)."""
     h = hashlib.sha256()
-    h.update(f"{FORMAT_NAME}/{FORMAT_VERSION}\n".encode())
+    h.update(f"{format_name}/{version}\n".encode())
     h.update(index_bytes)
     return h.hexdigest()[:16]
