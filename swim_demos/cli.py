@@ -1,4 +1,4 @@
-"""``swim-flow demos ...``: generate, correct, stats, report. Heavy imports live inside the handlers."""
+"""``swim-flow demos ...``: generate, correct, scenes, stats, report. Heavy imports live inside the handlers."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ TASKS = ("packing", "reaching", "grasping")
 def register(subparsers: Any) -> None:
     """Add the ``demos`` command group to the swim-flow CLI."""
     p = subparsers.add_parser("demos", help="expert demonstrations and the training dataset")
-    sub = p.add_subparsers(dest="demos_command", metavar="{generate,correct,stats,report}")
+    sub = p.add_subparsers(dest="demos_command", metavar="{generate,correct,scenes,stats,report}")
     sub.required = True
 
     g = sub.add_parser("generate", help="generate (or resume) a demonstration dataset")
@@ -35,9 +35,10 @@ def register(subparsers: Any) -> None:
                    help="share of reaching/grasping training layouts whose first distractor has the "
                         "target's colour and another shape (default 0: the paper's sampler)")
     g.add_argument("--expert", action="append", type=_expert_choice, default=[], metavar="TASK=NAME",
-                   help="another expert for a task (repeatable): grasping=feedback is the closed-loop "
-                        "wrap controller (swim_demos/experts/wrap_feedback.py); default: each task's "
-                        "own expert")
+                   help="another expert for a task (repeatable): grasping=canonical gives consistent "
+                        "grasps (no swing, near one profile, the four most alike: the shipped "
+                        "checkpoint's data), grasping=feedback the closed-loop wrap controller "
+                        "(swim_demos/experts/wrap_feedback.py); default: each task's own expert")
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
     g.set_defaults(func=_generate)
 
@@ -61,6 +62,19 @@ def register(subparsers: Any) -> None:
     c.add_argument("--seed", type=int, default=0, help="base seed of the experts' search")
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
     c.set_defaults(func=_correct)
+
+    sc = sub.add_parser("scenes", help="grounding scenes: first frames of fresh training layouts with their "
+                                       "targets' positions, for the target locator (train.grounding_scenes)")
+    sc.add_argument("--out", required=True, help="scenes directory (an unfinished one is redone)")
+    sc.add_argument("--n", type=int, default=4000, help="number of scenes (default 4000)")
+    sc.add_argument("--task", action="append", choices=("reaching", "grasping"),
+                    help="task whose layouts to draw, in turn (repeatable; default: reaching and grasping)")
+    sc.add_argument("--seed", type=int, default=0, help="layout seed (sampler seed 1000 + this)")
+    sc.add_argument("--confusers", type=float, default=0.5, metavar="P",
+                    help="share of layouts whose first distractor has the target's colour and another shape "
+                         "(default 0.5)")
+    sc.add_argument("--no-progress", action="store_true", help="no progress bar")
+    sc.set_defaults(func=_scenes)
 
     s = sub.add_parser("stats", help="recompute, save and print dataset statistics")
     s.add_argument("dir")
@@ -91,6 +105,20 @@ def _generate(args: argparse.Namespace) -> int:
     except (ValueError, LookupError, RuntimeError) as exc:
         raise UserError(str(exc)) from exc
     print(format_summary(run, Path(args.out)))
+    return 0
+
+
+def _scenes(args: argparse.Namespace) -> int:
+    from swim_demos.grounding_scenes import TASKS as SCENE_TASKS, SceneGenConfig, generate_scenes
+
+    cfg = SceneGenConfig(out=args.out, n=args.n, tasks=tuple(args.task or SCENE_TASKS), seed=args.seed,
+                         confusers=args.confusers)
+    try:
+        man = generate_scenes(cfg, progress=not args.no_progress)
+    except ValueError as exc:
+        raise UserError(str(exc)) from exc
+    per = ", ".join(f"{t} {k}" for t, k in man["per_task"].items())
+    print(f"{args.out}: {man['count']} grounding scenes ({per}), fingerprint {man['fingerprint']}")
     return 0
 
 

@@ -153,6 +153,20 @@ class AugmentConfig:
 
 
 @dataclass
+class GroundingScenesConfig:
+    """Extra batches for the target locator alone: rendered first frames of fresh training layouts
+    with their targets' positions (``swim_demos.grounding_scenes``, ``swim-flow demos scenes``).
+
+    Why: the demonstrations hold ~200 layouts, and the locator's held-out misses put the target on a
+    distractor of its colour (docs/policy.md). The scenes carry no actions, so only keypoint 0 learns
+    from them (weight ``grounding.weight``, as the demonstrations' grounding loss); no mirroring
+    (a mirrored target may sit in a test cell), shifts as ``augment.shift_px``. null: off."""
+
+    path: Optional[str] = None  # a grounding-scenes directory, e.g. data/grounding_scenes
+    batch_size: int = 4  # scenes per training step, beside the batch of demonstration samples
+
+
+@dataclass
 class TrainConfig:
     steps: int = 20000
     batch_size: int = 4
@@ -187,6 +201,7 @@ class TrainConfig:
     # recipe differ by 3-6 held-out conditions). Measured on the shipped recipe at 0.999: no gain
     # beyond the spread between test draws (docs/policy.md, "Two more levers"), so it stays off.
     ema_decay: float = 0.0
+    grounding_scenes: GroundingScenesConfig = field(default_factory=GroundingScenesConfig)
 
 
 @dataclass
@@ -344,6 +359,16 @@ class SwimVLAConfig:
             if share <= 0:
                 raise ConfigError(f"train.task_shares.{t} must be > 0 (leave a task out of the data to drop it), "
                                   f"got {share}")
+        pos("train.grounding_scenes.batch_size", tr.grounding_scenes.batch_size)
+        if tr.grounding_scenes.path is not None:
+            if not tr.grounding_scenes.path.strip():
+                raise ConfigError("train.grounding_scenes.path must name a directory (or be null: no scenes)")
+            if not self.locator.enabled:
+                raise ConfigError("train.grounding_scenes: the scenes train the target locator; needs "
+                                  "locator.enabled: true")
+            if self.grounding.weight <= 0:
+                raise ConfigError("train.grounding_scenes: the scenes' loss is weighted by grounding.weight, "
+                                  f"which is {self.grounding.weight}; set it > 0")
         if not 0 <= tr.augment.shift_px <= 32:
             raise ConfigError(f"train.augment.shift_px must be in [0, 32], got {tr.augment.shift_px}")
         if self.version != CONFIG_VERSION:

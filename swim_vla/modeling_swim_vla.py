@@ -229,6 +229,20 @@ class SwimVLAModel(nn.Module):
             tok = self.text_proj(feats.to(device))
         return tok, valid
 
+    @staticmethod
+    def _pooled(txt: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """The instruction as one vector (mean of its valid tokens): what the locator's FiLM reads."""
+        return (txt * valid[..., None]).sum(1) / valid.sum(1, keepdim=True)
+
+    def locate_only(self, images: torch.Tensor, instructions: Sequence[str]) -> torch.Tensor:
+        """The locator alone, no ViT and no trunk: keypoint 0, (B, 2) normalised (u, v). What the
+        grounding scenes train (``train.grounding_scenes``); the same weights as in ``encode_all``."""
+        if self.locator is None:
+            raise ValueError("locate_only: this model has no locator (locator.enabled is false)")
+        (pix,) = self.preprocess(images, (self.cfg.locator.image_size,))
+        txt, valid = self._text_tokens(instructions, images.device)
+        return self.locator(pix, self._pooled(txt, valid))[:, 0]
+
     def encode(self, images: torch.Tensor, instructions: Sequence[str], tendons: torch.Tensor) -> torch.Tensor:
         """h_t = f_theta(I, l, Ten): (B, H, D). ``tendons`` are normalised."""
         return self.encode_all(images, instructions, tendons)[0]
@@ -246,8 +260,7 @@ class SwimVLAModel(nn.Module):
         kp = kf = None
         extra = []
         if self.locator is not None:
-            pooled = (txt * valid[..., None]).sum(1) / valid.sum(1, keepdim=True)
-            kp = self.locator(pixels[1], pooled)
+            kp = self.locator(pixels[1], self._pooled(txt, valid))
             kf = keypoint_features(kp, self.cfg.locator.fourier_bands)
             extra = [self.locator_embed(kf) + self.locator_type]
         txt = txt + self.modality[1]

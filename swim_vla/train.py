@@ -31,7 +31,9 @@ from .normalization import delta_normalizer, normalizers_from_stats, proprio_inp
 
 CKPT_DIR = "checkpoints"
 METRICS = "metrics.csv"
-FIELDS = ["step", "lr", "loss", "action_loss", "vsp_loss", "vsp_px", "ground_px", "samples_per_s", "elapsed_s"]
+FIELDS = ["step", "lr", "loss", "action_loss", "vsp_loss", "vsp_px", "ground_px", "scene_px", "samples_per_s",
+          "elapsed_s"]
+LOGGED = ("loss", "action_loss", "vsp_loss", "vsp_px", "ground_px", "scene_px")
 KEEP_CHECKPOINTS = 2
 
 
@@ -163,6 +165,45 @@ def sample_weights(dataset: Any, cfg: SwimVLAConfig) -> torch.Tensor | None:
     return torch.from_numpy(weights).double()
 
 
+class SceneBatches:
+    """Random batches of grounding scenes (``train.grounding_scenes``) for the locator alone:
+    uint8 images shifted as the demonstrations are, their instructions and target positions."""
+
+    def __init__(self, cfg: SwimVLAConfig):
+        from swim_demos.grounding_scenes import GroundingScenes
+
+        gs = cfg.train.grounding_scenes
+        try:
+            self.scenes = GroundingScenes(gs.path)
+        except UserError as exc:
+            raise ConfigError(f"train.grounding_scenes.path: {exc}") from None
+        if len(self.scenes) == 0:
+            raise ConfigError(f"train.grounding_scenes.path: {gs.path} holds no scenes")
+        self.batch_size, self.shift_px = gs.batch_size, cfg.train.augment.shift_px
+        self.gen = torch.Generator()  # seeded with the step training starts (or resumes) from
+
+    @property
+    def fingerprint(self) -> str:
+        return self.scenes.fingerprint
+
+    def next(self) -> tuple[torch.Tensor, list[str], torch.Tensor]:
+        idx = torch.randint(len(self.scenes), (self.batch_size,), generator=self.gen)
+        items = [self.scenes[int(i)] for i in idx]
+        images = torch.from_numpy(np.stack([it["image"] for it in items]))
+        uv = torch.from_numpy(np.stack([it["target_uv"] for it in items]))
+        images, (uv,) = random_shift(images, self.shift_px, self.gen, (uv,))
+        return images, [it["instruction"] for it in items], uv
+
+
+def scene_loss(model: SwimVLAModel, scenes: SceneBatches, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    """(mean distance of keypoint 0 from the named target, normalised; the same in pixels) on one
+    batch of grounding scenes."""
+    images, instructions, uv = scenes.next()
+    where = model.locate_only(images.to(device), instructions).float()
+    loss = (where - uv.to(device)).norm(dim=-1).mean()
+    return loss, (loss * model.cfg.image_shape[1]).detach()
+
+
 def train(cfg: SwimVLAConfig, out_dir: str | Path, dataset: Any = None, data_dir: Optional[str | Path] = None,
           steps: Optional[int] = None, resume: bool = False, device: Optional[str] = None,
           progress: bool = True) -> dict[str, Any]:
@@ -196,6 +237,12 @@ def train(cfg: SwimVLAConfig, out_dir: str | Path, dataset: Any = None, data_dir
                               f"{type(dataset).__name__}")
         norms["tendon_deltas"] = delta_normalizer(dataset.tendon_series())
     fingerprint = str(getattr(dataset, "fingerprint", "unknown"))
+    scenes = None
+    if cfg.train.grounding_scenes.path is not None:
+        if world > 1:
+            raise ConfigError("train.grounding_scenes is not supported with several training processes (torchrun)")
+        scenes = SceneBatches(cfg)
+        fingerprint += f"+scenes:{scenes.fingerprint}"  # resume and the checkpoint know both
 
     torch.manual_seed(cfg.train.seed)  # identical init on every rank (DDP also broadcasts rank 0)
     model = SwimVLAModel(cfg).to(dev)
@@ -244,6 +291,8 @@ def train(cfg: SwimVLAConfig, out_dir: str | Path, dataset: Any = None, data_dir
                         drop_last=len(dataset) >= bs, persistent_workers=cfg.train.num_workers > 0)
     bf16 = use_bf16(cfg, dev)
     aug_gen = torch.Generator().manual_seed(cfg.train.seed * 7919 + rank + start)
+    if scenes is not None:
+        scenes.gen.manual_seed(cfg.train.seed * 104729 + rank + start)
 
     is_main = rank == 0
     if is_main:
@@ -276,6 +325,9 @@ def train(cfg: SwimVLAConfig, out_dir: str | Path, dataset: Any = None, data_dir
             with torch.autocast(device_type=dev.type, dtype=torch.bfloat16, enabled=bf16):
                 out = net(b["images"], b["instructions"], b["tendons"], b["actions"], b["action_mask"], b["anchors"],
                           b["target_uv"])
+                if scenes is not None:
+                    s_loss, out["scene_px"] = scene_loss(model, scenes, dev)
+                    out["loss"] = out["loss"] + cfg.grounding.weight * s_loss
             opt.zero_grad(set_to_none=True)
             out["loss"].backward()
             torch.nn.utils.clip_grad_norm_(params, cfg.train.grad_clip)
@@ -285,7 +337,7 @@ def train(cfg: SwimVLAConfig, out_dir: str | Path, dataset: Any = None, data_dir
                 ema.update_parameters(model)
             step += 1
             n_log += b["images"].shape[0] * world
-            for k in ("loss", "action_loss", "vsp_loss", "vsp_px", "ground_px"):
+            for k in LOGGED:
                 if k in out:
                     acc.setdefault(k, []).append(float(out[k].detach()))
             if pbar is not None:
