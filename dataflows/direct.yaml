@@ -15,7 +15,7 @@ nodes:
   - id: twin                      # the robot: remove on a real rig (see dataflows/hardware/direct.yaml)
     node: twin
     nice: -10                     # the twin is the physical world: a busy host must not slow it down
-    params: {task: grasping, split: test, index: 58, camera_port: 18554, experimenter_port: 18555, fps: 20}
+    params: {task: grasping, split: test, index: 0, camera_port: 18554, experimenter_port: 18555, fps: 20}
     inputs: {tick: timer/hz/10}
   - id: camera
     node: camera

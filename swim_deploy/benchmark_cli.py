@@ -19,7 +19,9 @@ def register(subparsers) -> None:
                     "seed (resuming where a previous run stopped), evaluates each by SWIM virtual rollout on all "
                     "held-out test conditions with the training and the held-out phrasings, and writes table.md "
                     "(Wilson 95 %% intervals, the paper's Table III beside), table.json and success.png.")
-    s.add_argument("--data", default="data/demos", help="demonstration dataset (default data/demos)")
+    s.add_argument("--data", default="data/demos_canonical",
+                   help="demonstration dataset (default data/demos_canonical: the shipped checkpoint's, made by "
+                        "`swim-flow demos generate --out data/demos_canonical --expert grasping=canonical`)")
     s.add_argument("--out", default="runs/benchmark_sim", help="output directory (default runs/benchmark_sim)")
     s.add_argument("--steps", type=_positive, default=20000, help="training steps per method (default 20000)")
     s.add_argument("--method", action="append", choices=METHODS, help="method to include (repeatable; default all four)")

@@ -72,6 +72,7 @@ def run_benchmark(cfg: BenchmarkConfig) -> list[MethodResult]:
     unknown = sorted(set(cfg.take) - set(cfg.methods))
     if unknown:
         raise BenchmarkError(f"--take {unknown[0]}: not one of the benchmarked methods {list(cfg.methods)}")
+    _check_same_data(cfg)
     out = Path(cfg.out)
     results = []
     for key in cfg.methods:
@@ -152,6 +153,37 @@ def _check_taken(key: str, ckpt: Path, conf, conf_path: Path, steps: int) -> Non
     done = _steps_of(ckpt)
     if done != steps:
         raise BenchmarkError(f"--take {key}={ckpt}: trained for {done} steps, not --steps {steps}")
+
+
+def _data_fingerprint(data: Optional[str]) -> Optional[str]:
+    """The fingerprint of ``--data`` (its episode index), or None if there is no dataset there."""
+    index = Path(data) / "episodes.jsonl" if data else None
+    if index is None or not index.is_file():
+        return None
+    from swim_demos import format as fmt
+
+    return fmt.fingerprint_of(index.read_bytes())
+
+
+def _check_same_data(cfg: BenchmarkConfig) -> None:
+    """"Same data" for every method: a taken checkpoint must have been trained on ``--data`` (its
+    fingerprint without the "+mirror" of a mirrored training set), or, with no dataset at
+    ``--data``, on the same data as the other taken ones. Checked before anything is evaluated."""
+    want = _data_fingerprint(cfg.data)
+    seen: dict[str, str] = {}
+    for key, ckpt in cfg.take.items():
+        fp = _fingerprint_of(Path(ckpt))
+        if not fp:
+            continue  # no checkpoint there: read_checkpoint names the problem
+        base = fp.split("+")[0]
+        if want is not None and base != want:
+            raise BenchmarkError(f"--take {key}={ckpt}: trained on dataset {fp}, not on --data {cfg.data} "
+                                 f"({want}); retrain it there, or pass the --data it was trained on")
+        seen.setdefault(base, key)
+    if len(seen) > 1:
+        (a, ka), (b, kb) = list(seen.items())[:2]
+        raise BenchmarkError(f"--take: {ka} was trained on dataset {a} and {kb} on {b}; the table needs the "
+                             "same data for every method")
 
 
 def _steps_of(ckpt: Path) -> Optional[int]:

@@ -1,7 +1,9 @@
-# swim_vla: the paper-table method with the shipped recipe (docs/policy.md, eighth run): mirrored
-# demos, random shifts of +-4 px, the target locator (grounding loss 0.5 on its keypoint 0) and
-# the episode starts of packing and reaching drawn 5x as often. The same levers in all four
-# configs, so the table compares what the paper compares (VSP, diffusion head).
+# swim_vla: the paper-table method with the shipped recipe (docs/policy.md, eighth run and twelfth
+# lever): mirrored demos, random shifts of +-4 px, the target locator (grounding loss 0.5 on its
+# keypoint 0), the episode starts of packing and reaching drawn 5x as often, and each task's share
+# of the draws pinned to the shipped training's. Trained on the consistent-grasps dataset
+# (`swim-flow demos generate --out data/demos_canonical --expert grasping=canonical`). The same
+# levers in all four configs, so the table compares what the paper compares (VSP, diffusion head).
 name: swim_vla
 horizon: 15
 action_dim: 2
@@ -75,6 +77,10 @@ train:
   start_tasks:
   - packing
   - reaching
+  task_shares:        # the shipped draws' shares (start weights included)
+    packing: 0.1009
+    reaching: 0.1431
+    grasping: 0.7559
 version: 1
 grounding:
   weight: 0.5

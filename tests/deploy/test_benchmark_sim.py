@@ -72,8 +72,9 @@ def test_take_evaluates_a_given_checkpoint_and_bad_take_is_refused(setup, tmp_pa
     ckpt = setup / "out" / "openvla_oft" / "train" / "policy"
     if not ckpt.is_dir():
         pytest.skip("needs the first test's training run")
-    def take(*extra: str) -> subprocess.CompletedProcess:
+    def take(*extra: str) -> subprocess.CompletedProcess:  # --data: the dataset it was trained on, unless extra says
         return subprocess.run([sys.executable, "-m", "swim_flow.cli", "benchmark", "sim", "--out", str(tmp_path / "o"),
+                               "--data", str(setup / "demos"),
                                "--method", "openvla_oft", "--take", f"openvla_oft={ckpt}", "--task", "packing",
                                "--conditions", "1", "--phrasing", "train", "--no-progress", *extra],
                               capture_output=True, text=True, timeout=300)
@@ -86,6 +87,11 @@ def test_take_evaluates_a_given_checkpoint_and_bad_take_is_refused(setup, tmp_pa
     assert other_recipe.returncode == 2 and "trained with another recipe than configs/policy/openvla_oft.yaml" \
         in other_recipe.stderr and "keys differ: " in other_recipe.stderr
     other_budget = take("--configs", str(setup / "configs"))
+    other = tmp_path / "other_demos"  # a dataset whose episode index differs: another fingerprint
+    other.mkdir()
+    (other / "episodes.jsonl").write_text((setup / "demos" / "episodes.jsonl").read_text().splitlines()[0] + "\n")
+    other_data = take("--configs", str(setup / "configs"), "--steps", "3", "--data", str(other))
+    assert other_data.returncode == 2 and f"not on --data {other}" in other_data.stderr, other_data.stderr[-500:]
     assert other_budget.returncode == 2 and "trained for 3 steps, not --steps 20000" in other_budget.stderr
     bad = subprocess.run([sys.executable, "-m", "swim_flow.cli", "benchmark", "sim", "--take", "swim_vla"],
                          capture_output=True, text=True, timeout=60)
@@ -95,8 +101,8 @@ def test_take_evaluates_a_given_checkpoint_and_bad_take_is_refused(setup, tmp_pa
                            capture_output=True, text=True, timeout=60)
     assert nodir.returncode == 2 and "no such checkpoint directory" in nodir.stderr
     other = subprocess.run([sys.executable, "-m", "swim_flow.cli", "benchmark", "sim", "--out", str(tmp_path / "q"),
-                            "--method", "swim_vla", "--take", f"swim_vla={ckpt}"], capture_output=True, text=True,
-                           timeout=60)
+                            "--data", str(setup / "demos"), "--method", "swim_vla", "--take", f"swim_vla={ckpt}"],
+                           capture_output=True, text=True, timeout=60)
     assert other.returncode == 2 and "that checkpoint is 'OpenVLA-OFT', not 'SWIM-VLA'" in other.stderr
 
 
