@@ -409,4 +409,9 @@ def main() -> None:
             node.logger.info("stopped during start-up")
     finally:
         node.close(clean)
+        # let a Zenoh callback that was already waiting for the GIL when the session closed run to
+        # its end now: one that gets the GIL during interpreter finalization is ended with
+        # pthread_exit through Rust frames, and the process aborts ("FATAL: exception not
+        # rethrown", exit -6) after a clean stop (seen once on the policy node in a full test run)
+        time.sleep(0.1)
     sys.stdout.flush()
