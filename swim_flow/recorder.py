@@ -207,8 +207,17 @@ class Recorder:
             json.dump({"run_id": self.run_id, "counts": self.counts, "rejected": self.rejected,
                        "unrecorded": self.unrecorded, **extra}, fh, indent=1)
 
+    #: a flush slower than this is said (the file is still written: ``disconnect`` waits for it)
+    FLUSH_WARN_S = 5.0
+
     def finish(self, stats_pub: Any) -> None:
-        self.rec.flush(timeout_sec=5.0)
+        try:
+            self.rec.flush(timeout_sec=self.FLUSH_WARN_S)
+        except RuntimeError as exc:  # rerun's "Flush timed out": slow (a loaded machine), not lost
+            log.warning("the recording's flush took over %.0f s (%s); still writing it",
+                        self.FLUSH_WARN_S, exc)
+        # closes the file sink once everything queued, and the footer, is written; the backstop
+        # bounds it (a flush timeout that skipped this left a file without its footer)
         self.rec.disconnect()
         self.write_counts()
         self.finished = True

@@ -54,3 +54,43 @@ def test_backstop_ends_a_hung_finish_and_keeps_the_counts(tmp_path) -> None:
     assert "did not finish within" in p.stderr
     counts = json.loads((tmp_path / "h.rrd.counts.json").read_text())
     assert counts["incomplete"] is True and counts["counts"] == {"cam/image": 3}
+
+
+SLOW_FLUSH = """
+import sys
+from swim_flow import recorder as R
+rec = R.Recorder({"run_id": "slow", "path": sys.argv[1],
+                  "topics": [{"node": "cam", "output": "image", "types": ["image"]}]})
+rec.counts["cam/image"] = 2
+real_flush = rec.rec.flush
+def timed_out(**kw):
+    real_flush(timeout_sec=0)  # started, not waited for: what a loaded machine's 5 s ends in
+    raise RuntimeError("Flush timed out - not all log messages were sent")
+rec.rec.flush = timed_out
+class Pub:
+    def put(self, payload): print("final stats sent")
+R.Backstop(30, rec.on_backstop).arm()
+rec.finish(Pub())
+"""
+
+
+def test_a_flush_that_times_out_still_closes_the_file_with_its_footer(tmp_path) -> None:
+    """rerun's flush raises when it overruns its timeout; the finish goes on, so the file is
+    closed (footer written) and the counts are complete, and the slowness is said."""
+    import json
+    import subprocess
+    import sys
+    import warnings
+
+    from rerun.chunk import RrdReader
+
+    path = tmp_path / "s.rrd"
+    p = subprocess.run([sys.executable, "-c", SLOW_FLUSH, str(path)], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    assert "flush took over" in p.stderr and "final stats sent" in p.stdout
+    counts = json.loads((tmp_path / "s.rrd.counts.json").read_text())
+    assert "incomplete" not in counts and counts["counts"] == {"cam/image": 2}
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        RrdReader(path).recordings()
+    assert not [w for w in seen if "footer" in str(w.message).lower()], [str(w.message) for w in seen]
