@@ -71,10 +71,11 @@ class Node:
         self._cfg = cfg
         self._inputs: dict[str, dict] = cfg["inputs"]
         self._outputs: list[str] = cfg["outputs"]
-        # per-input deques hold the data; `_wake` (a C-level queue, cheap to block on) carries one
-        # token per arrival, which keeps arrival order across inputs and wakes the main thread fast
+        # per-input deques hold the data; `_wake` carries one token per arrival, which keeps arrival
+        # order across inputs and wakes the main thread fast. queue.Queue, not SimpleQueue: CPython
+        # 3.11's SimpleQueue.get(timeout) can wait forever when a signal interrupts it (recorder.py)
         self._lock = threading.Lock()
-        self._wake: queue.SimpleQueue = queue.SimpleQueue()
+        self._wake: queue.Queue = queue.Queue()
         self._queues: dict[str, deque] = {}
         self._ctl: deque[Event] = deque()
         self._closed: set[str] = set()

@@ -68,7 +68,10 @@ class Recorder:
         self.unrecorded = 0  # received, but still queued when the drain cap ran out
         self.finished = False  # the file is flushed and the counts written
         self._backlog_warned = BACKLOG_WARN // 2  # warn at BACKLOG_WARN queued, then at each doubling
-        self.q: queue.SimpleQueue = queue.SimpleQueue()
+        # queue.Queue, not SimpleQueue: CPython 3.11's SimpleQueue.get(timeout) waits forever when a
+        # signal (our SIGTERM) interrupts it past its deadline, and the recorder never finished
+        # (killed, the file without its footer: the 'Missing RRD footer' flake under load)
+        self.q: queue.Queue = queue.Queue()
         self.stop = threading.Event()
         self._series_named: set[str] = set()
         self.rec = rr.RecordingStream("swim-flow", recording_id=self.run_id)

@@ -94,3 +94,47 @@ def test_a_flush_that_times_out_still_closes_the_file_with_its_footer(tmp_path) 
         warnings.simplefilter("always")
         RrdReader(path).recordings()
     assert not [w for w in seen if "footer" in str(w.message).lower()], [str(w.message) for w in seen]
+
+
+SIGNAL_STORM = """
+import queue, signal, sys, time
+from swim_flow import recorder as R
+rec = R.Recorder({"run_id": "storm", "path": sys.argv[1],
+                  "topics": [{"node": "cam", "output": "image", "types": ["image"]}]})
+signal.signal(signal.SIGUSR1, lambda *_: None)  # returns, as the recorder's SIGTERM handler does
+print("ready", flush=True)
+end = time.monotonic() + 3.0
+while time.monotonic() < end:  # the recorder loop's wait, with a very short timeout
+    try:
+        rec.q.get(timeout=0.001)
+    except queue.Empty:
+        pass
+signal.signal(signal.SIGUSR1, signal.SIG_IGN)  # the storm goes on until we have exited
+print("done", flush=True)
+rec.rec.disconnect()
+"""
+
+
+def test_the_recorders_wait_ends_under_a_storm_of_signals(tmp_path) -> None:
+    """A signal that interrupts the recorder's queue wait must not turn it into a wait forever
+    (CPython 3.11's SimpleQueue.get(timeout) does: the recorder never finished after SIGTERM)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    p = subprocess.Popen([sys.executable, "-c", SIGNAL_STORM, str(tmp_path / "st.rrd")],
+                         stdout=subprocess.PIPE, text=True)
+    assert p.stdout.readline().strip() == "ready"
+    sent, t0 = 0, time.monotonic()
+    while p.poll() is None and time.monotonic() - t0 < 15.0:
+        os.kill(p.pid, signal.SIGUSR1)
+        sent += 1
+        time.sleep(0.0005)
+    hung = p.poll() is None
+    if hung:
+        p.kill()
+    out = p.communicate()[0]
+    assert not hung, f"the wait hung after {sent} signals"
+    assert p.returncode == 0 and "done" in out and sent > 500
