@@ -94,6 +94,7 @@ class Launcher:
         self.recorder: subprocess.Popen | None = None
         self.recording_path: Path | None = None
         self.recorder_counts: dict[str, int] = {}
+        self.recording_complete = False  # the recorder finished: file closed, counts final
         rec = df.recording
         if not opts.no_record and (rec.enabled or opts.record):
             p = opts.record or rec.path or str(Path(rec.dir) / f"{df.name}-{stamp}.rrd")
@@ -220,6 +221,8 @@ class Launcher:
         counts = final.get("counts")
         if isinstance(counts, dict):
             self.recorder_counts = {str(k): int(v) for k, v in counts.items()}
+        self.recording_complete = (not final.get("incomplete") and not final.get("unrecorded")
+                                   and self.recorder is not None and self.recorder.returncode == 0)
 
     def _fold_stats(self, p: Proc) -> None:
         """Add the finished incarnation's counts to the node's totals."""
@@ -542,6 +545,7 @@ class Launcher:
                              "dropped": p.dropped} for p in self.procs.values()},
             "recording": None if not self.recording_path else {
                 "path": str(self.recording_path), "counts": self.recorder_counts,
+                "complete": self.recording_complete,
                 "exit_code": self.recorder.returncode if self.recorder else None},
         }
 
@@ -549,6 +553,9 @@ class Launcher:
         s = self.summary()
         if self.opts.summary:
             Path(self.opts.summary).write_text(json.dumps(s, indent=2))
+        if self.recording_path and self.recorder is not None and not self.recording_complete:
+            self.say(f"swim-flow: WARNING: the recorder did not finish (exit code {self.recorder.returncode}): "
+                     "the recording may miss its last messages and its footer (it still opens in the viewer)")
         if self.opts.quiet and self.exit_code == 0:
             return
         self.say(f"swim-flow: run stopped ({self.stop_reason or 'start-up failed'}), exit code {self.exit_code}")

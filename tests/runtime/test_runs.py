@@ -30,6 +30,7 @@ def test_pingpong_end_to_end_and_recording_is_complete(tmp_path, run_id):
     in_file = rrd.topic_counts(rec)
     assert in_file == sent  # every message published is in the recording
     assert s["recording"]["counts"] == sent  # and the recorder counted the same
+    assert s["recording"]["complete"] is True, s["recording"]  # it finished: file closed, footer written
     assert {"wall_time", "seq", "sim_time"} <= rrd.timelines(rec) and rrd.has_blueprint(rec)
     viewer = shutil.which("rerun", path=os.path.dirname(sys.executable)) or shutil.which("rerun")
     if viewer:  # the viewer's own loader accepts the file
@@ -286,3 +287,36 @@ def test_the_report_counts_what_the_recorder_wrote_not_its_last_live_stats(tmp_p
     counts_file.write_text(json.dumps({"run_id": "r-1", "counts": {"ping/out": 25}}))
     launcher._read_final_counts()
     assert launcher.recorder_counts == {"ping/out": 25}
+
+
+@pytest.mark.parametrize("case", ["finished", "killed", "incomplete"])
+def test_a_recording_the_recorder_did_not_finish_is_said_and_marked(tmp_path, capsys, case):
+    """A recorder killed (or past its backstop) leaves a file without its footer and maybe its last
+    messages: the summary marks it ``complete: false`` and the report says so, even when quiet."""
+    import json
+
+    from swim_flow.dataflow import load
+    from swim_flow.launcher import Launcher, RunOptions
+
+    rec = tmp_path / "pp.rrd"
+    launcher = Launcher(load(ROOT / "dataflows/examples/pingpong.yaml"),
+                        RunOptions(record=str(rec), run_id="r-1", quiet=True, summary=str(tmp_path / "s.json")))
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)" if case == "killed" else "pass"])
+    if case == "killed":
+        child.kill()  # what the launcher does to a recorder still there after 10 s
+    child.wait()
+    launcher.recorder = child
+    counts = {"run_id": "r-1", "counts": {"ping/out": 25}}
+    if case == "incomplete":
+        counts["incomplete"] = True
+    (tmp_path / "pp.rrd.counts.json").write_text(json.dumps(counts))
+    launcher._read_final_counts()
+    launcher._report()
+    summary = json.loads((tmp_path / "s.json").read_text())["recording"]
+    said = capsys.readouterr()
+    if case == "finished":
+        assert summary["complete"] is True and "WARNING" not in said.out + said.err
+    else:
+        assert summary["complete"] is False
+        code = -9 if case == "killed" else 0
+        assert f"WARNING: the recorder did not finish (exit code {code})" in said.out + said.err
