@@ -275,11 +275,7 @@ def write_report(results: list[MethodResult], out: Path, cfg: BenchmarkConfig) -
     out.mkdir(parents=True, exist_ok=True)
     # what the checkpoints say they were trained on (a mirrored training set carries "+mirror")
     seen = sorted({_fingerprint_of(Path(r.checkpoint)) for r in results} - {""})
-    fp = ", ".join(seen)
-    if not fp and cfg.data and (Path(cfg.data) / "episodes.jsonl").is_file():
-        from swim_demos import format as fmt
-
-        fp = fmt.fingerprint_of((Path(cfg.data) / "episodes.jsonl").read_bytes())
+    fp = ", ".join(seen) or _data_fingerprint(cfg.data) or ""
     (out / "table.md").write_text(table_markdown(results, cfg, fp))
     (out / "table.json").write_text(json.dumps({"config": {**asdict(cfg)}, "dataset_fingerprint": fp,
                                                 "methods": [asdict(r) for r in results]}, indent=2))

@@ -220,7 +220,7 @@ class Recorder:
             log.warning("the recording's flush took over %.0f s (%s); still writing it",
                         self.FLUSH_WARN_S, exc)
         # closes the file sink once everything queued, and the footer, is written; the backstop
-        # bounds it (a flush timeout that skipped this left a file without its footer)
+        # bounds it (a flush timeout used to raise past it, and past writing the counts)
         self.rec.disconnect()
         self.write_counts()
         self.finished = True
