@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from spirob.scene import DEFAULT_WORKSPACE, SceneSpec, Task
+from spirob.scene import DEFAULT_WORKSPACE, SHAPE_NAMES, SceneSpec, Task
 from spirob.sampling import sample_conditions
 
 from .virtual_rollout import EXECUTE_STEPS, MAX_STEPS, plan_sequence
@@ -90,6 +90,7 @@ def evaluate_policy(
                 ok += res.success
                 row = {
                     "condition_id": spec.condition_id, "task": task, "instruction": spec.instruction,
+                    "target_shape": SHAPE_NAMES[spec.target.shape] if spec.target is not None else None,
                     "success": res.success, "reason": res.result.reason, "metrics": res.result.metrics,
                     "steps": int(len(res.commands)), "queries": res.queries,
                     "policy_ms_per_query": 1000 * res.policy_seconds / max(res.queries, 1),
@@ -106,7 +107,7 @@ def evaluate_policy(
     bar.close()
     env.close()
     (out / "summary.md").write_text(summary_table(scores, policy_dir, f"{split} ({phrasing} phrasings)", tries)
-                                    + "\n" + template_table(rows))
+                                    + "\n" + template_table(rows) + "\n" + shape_table(rows))
     plot_outcomes(rows, out / "outcomes.png")
     return scores
 
@@ -146,6 +147,40 @@ def template_table(rows: list[dict]) -> str:
              "|---|---|---|---|---|"]
     for (task, label), (ok, n) in sorted(counts.items(), key=lambda kv: (order.index(kv[0][0]), kv[0][1])):
         lines.append(f"| {task} | {label} | {ok} | {n} | {100 * ok / n:.0f}% |")
+    return "\n".join(lines) + "\n"
+
+
+#: Grasping failures by the wrap they reached (degrees round the target; success needs > 290):
+#: none started, stalled on the way, or a near miss.
+WRAP_KINDS = (("no wrap", 0.0, 1.0), ("stalled 1-200 deg", 1.0, 200.0), ("past 200 deg", 200.0, math.inf))
+
+
+def shape_table(rows: list[dict]) -> str:
+    """Success per target shape and, for grasping, the failures by the wrap they reached.
+
+    Why: boxes and stars are where the expert's own bound is lowest (docs/tasks.md), and a lever
+    that turns wraps that never start into near misses moves no success rate; both show here.
+    """
+    keyed = [r for r in rows if r.get("target_shape")]
+    if not keyed:
+        return ""
+    order = [t.value for t in Task]
+    kinds = [k[0] for k in WRAP_KINDS]
+    lines = ["## Per target shape", "",
+             "| task | target shape | successes | trials | success rate | " + " | ".join(f"failed: {k}" for k in kinds) + " |",
+             "|---|---|---|---|---|" + "---|" * len(kinds)]
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for r in keyed:
+        groups.setdefault((r["task"], r["target_shape"]), []).append(r)
+    for (task, shape), sel in sorted(groups.items(), key=lambda kv: (order.index(kv[0][0]), kv[0][1])):
+        ok = sum(bool(r["success"]) for r in sel)
+        failed = [r for r in sel if not r["success"]]
+        if task == Task.GRASPING.value:
+            wraps = [float(r["metrics"].get("wrap_deg", 0.0)) for r in failed]
+            cells = [str(sum(lo <= w < hi for w in wraps)) for _, lo, hi in WRAP_KINDS]
+        else:
+            cells = ["-"] * len(kinds)
+        lines.append(f"| {task} | {shape} | {ok} | {len(sel)} | {100 * ok / len(sel):.0f}% | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 

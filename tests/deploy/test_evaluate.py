@@ -95,3 +95,45 @@ def test_eval_with_tries_replans_a_failed_rollout_and_says_pass_at_n(tiny_policy
     assert "1 per condition" in (tmp_path / "one" / "summary.md").read_text()
     with pytest.raises(ValueError, match="tries must be >= 1"):
         evaluate_policy(tiny_policy, tmp_path / "none", ["packing"], conditions=1, tries=0, progress=False)
+
+
+def test_shape_table_counts_success_per_shape_and_grasping_failures_by_wrap():
+    from swim_deploy.evaluate import shape_table
+
+    def row(task, shape, success, wrap=None):
+        return {"task": task, "target_shape": shape, "success": success,
+                "metrics": {} if wrap is None else {"wrap_deg": wrap}}
+
+    rows = [row("packing", None, True),
+            row("grasping", "pentagram", True, 300.0), row("grasping", "pentagram", False, 0.0),
+            row("grasping", "pentagram", False, 150.0), row("grasping", "pentagram", False, 250.0),
+            row("grasping", "pentagram", False, 200.0), row("grasping", "cylinder", False, 0.5),
+            row("reaching", "cylinder", False), row("reaching", "cylinder", True)]
+    table = shape_table(rows)
+    lines = table.splitlines()
+    assert "failed: no wrap | failed: stalled 1-200 deg | failed: past 200 deg" in lines[2]
+    assert "| grasping | pentagram | 1 | 5 | 20% | 1 | 1 | 2 |" in lines  # 200 deg counts as past 200
+    assert "| grasping | cylinder | 0 | 1 | 0% | 1 | 0 | 0 |" in lines
+    assert "| reaching | cylinder | 1 | 2 | 50% | - | - | - |" in lines
+    assert not any("packing" in line for line in lines)  # no target, no row
+    # rows in task order (packing, reaching, grasping), then by shape
+    body = [line.split(" | ")[0:2] for line in lines[4:]]
+    assert body == [["| reaching", "cylinder"], ["| grasping", "cylinder"], ["| grasping", "pentagram"]]
+    assert shape_table([row("packing", None, True)]) == ""
+
+
+def test_eval_summary_breaks_grasping_down_per_target_shape(tiny_policy, tmp_path):
+    from spirob.sampling import sample_conditions
+    from spirob.scene import SHAPE_NAMES
+    from swim_deploy.evaluate import evaluate_policy
+
+    scores = evaluate_policy(tiny_policy, tmp_path, ["grasping"], conditions=2, max_steps=8, progress=False)
+    rows = [json.loads(line) for line in (tmp_path / "results.jsonl").read_text().splitlines()]
+    specs = sample_conditions("grasping", "test", n=2)
+    assert [r["target_shape"] for r in rows] == [SHAPE_NAMES[s.target.shape] for s in specs]
+    summary = (tmp_path / "summary.md").read_text()
+    assert "## Per target shape" in summary
+    shape_rows = [line for line in summary.splitlines() if line.startswith("| grasping | ") and "`" not in line
+                  and line.split(" | ")[1] in SHAPE_NAMES.values()]
+    assert sum(int(line.split(" | ")[3]) for line in shape_rows) == 2
+    assert sum(int(line.split(" | ")[2]) for line in shape_rows) == scores["grasping"].successes
