@@ -9,7 +9,9 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "eval", help="success rates of a policy checkpoint on held-out conditions (virtual rollout)",
         description="Roll a policy checkpoint out in simulation, one rollout per condition, K of H "
-                    "commands executed per query, and write results.jsonl, summary.md and outcomes.png.")
+                    "commands executed per query, and write results.jsonl, summary.md (per task, per "
+                    "instruction template, per target shape with grasping's failures by the wrap they "
+                    "reached) and outcomes.png.")
     p.add_argument("--policy", required=True, help="checkpoint directory (from `swim-flow train`)")
     p.add_argument("--out", required=True, help="output directory for the results")
     p.add_argument("--task", action="append", choices=["packing", "reaching", "grasping"],
