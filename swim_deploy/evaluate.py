@@ -131,22 +131,32 @@ def summary_table(scores: dict[str, TaskScore], policy_dir: str | Path, split: s
     return "\n".join(lines) + "\n"
 
 
+def _grouped(rows: list[dict], label) -> list[tuple[str, str, list[dict]]]:
+    """``rows`` grouped by (task, ``label(row)``), in task order and then by label; a ``label`` of
+    None leaves the row out. The per-template and per-shape tables share it."""
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for r in rows:
+        name = label(r)
+        if name is not None:
+            groups.setdefault((r["task"], name), []).append(r)
+    order = [t.value for t in Task]
+    return [(task, name, sel) for (task, name), sel in
+            sorted(groups.items(), key=lambda kv: (order.index(kv[0][0]), kv[0][1]))]
+
+
 def template_table(rows: list[dict]) -> str:
     """Success per instruction template: a wording the policy misreads shows up as one bad row."""
     from spirob.instructions import template_of
 
-    counts: dict[tuple[str, str], list[int]] = {}
-    for r in rows:
+    def label(r: dict) -> str:
         found = template_of(r["instruction"], r["task"])
-        key = (r["task"], f"{found[0].value} {found[1]}: `{found[2]}`" if found else "free text")
-        c = counts.setdefault(key, [0, 0])
-        c[0] += bool(r["success"])
-        c[1] += 1
-    order = [t.value for t in Task]
+        return f"{found[0].value} {found[1]}: `{found[2]}`" if found else "free text"
+
     lines = ["## Per instruction template", "", "| task | template | successes | trials | success rate |",
              "|---|---|---|---|---|"]
-    for (task, label), (ok, n) in sorted(counts.items(), key=lambda kv: (order.index(kv[0][0]), kv[0][1])):
-        lines.append(f"| {task} | {label} | {ok} | {n} | {100 * ok / n:.0f}% |")
+    for task, name, sel in _grouped(rows, label):
+        ok = sum(bool(r["success"]) for r in sel)
+        lines.append(f"| {task} | {name} | {ok} | {len(sel)} | {100 * ok / len(sel):.0f}% |")
     return "\n".join(lines) + "\n"
 
 
@@ -161,18 +171,14 @@ def shape_table(rows: list[dict]) -> str:
     Why: boxes and stars are where the expert's own bound is lowest (docs/tasks.md), and a lever
     that turns wraps that never start into near misses moves no success rate; both show here.
     """
-    keyed = [r for r in rows if r.get("target_shape")]
-    if not keyed:
+    groups = _grouped(rows, lambda r: r.get("target_shape"))
+    if not groups:
         return ""
-    order = [t.value for t in Task]
     kinds = [k[0] for k in WRAP_KINDS]
     lines = ["## Per target shape", "",
              "| task | target shape | successes | trials | success rate | " + " | ".join(f"failed: {k}" for k in kinds) + " |",
              "|---|---|---|---|---|" + "---|" * len(kinds)]
-    groups: dict[tuple[str, str], list[dict]] = {}
-    for r in keyed:
-        groups.setdefault((r["task"], r["target_shape"]), []).append(r)
-    for (task, shape), sel in sorted(groups.items(), key=lambda kv: (order.index(kv[0][0]), kv[0][1])):
+    for task, shape, sel in groups:
         ok = sum(bool(r["success"]) for r in sel)
         failed = [r for r in sel if not r["success"]]
         if task == Task.GRASPING.value:
