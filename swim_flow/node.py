@@ -378,37 +378,9 @@ def _set_nice(nice: int) -> None:
 
 
 def main() -> None:
-    """Entry of a node process: ``python -m swim_flow._node_main`` (spec in $SWIM_FLOW_NODE).
-
-    The process ends with ``os._exit`` once the node has closed and its output is flushed: Zenoh's
-    threads are native and can still be handing a sample to Python after the session closed; one
-    that takes the GIL during interpreter finalization is ended with pthread_exit through Rust
-    frames and the process aborts ("FATAL: exception not rethrown", exit -6) after a clean stop
-    (seen on the policy node in a full test run). With no finalization there is no such moment.
-    """
-    import sys
-    import traceback
-
-    code: int = 0
-    try:
-        _run_node_process()
-    except SystemExit as exc:  # a bad-parameters message, SIGTERM's 143, or a node's own exit
-        if exc.code is None or isinstance(exc.code, int):
-            code = exc.code or 0
-        else:
-            print(exc.code, file=sys.stderr)
-            code = 1
-    except BaseException:  # noqa: BLE001 - printed as the interpreter would, then exit 1
-        traceback.print_exc()
-        code = 1
-    finally:
-        logging.shutdown()
-        for stream in (sys.stdout, sys.stderr):
-            try:
-                stream.flush()
-            except (OSError, ValueError):  # a closed pipe: nothing more can be said
-                pass
-        os._exit(code)
+    """Entry of a node process: ``python -m swim_flow._node_main`` (spec in $SWIM_FLOW_NODE); it
+    ends through ``transport.run_then_exit`` (why: there)."""
+    T.run_then_exit(_run_node_process)
 
 
 def _run_node_process() -> None:

@@ -282,6 +282,12 @@ def _say_when_all_seen(lv: Any, alive: T.LivelinessSet, cfg: dict, stop: threadi
 
 
 def main() -> None:
+    """Entry of the recorder process (config in $SWIM_FLOW_RECORDER); it ends through
+    ``transport.run_then_exit`` once the file is closed (why: there)."""
+    T.run_then_exit(_run_recorder_process)
+
+
+def _run_recorder_process() -> None:
     cfg = json.loads(os.environ["SWIM_FLOW_RECORDER"])
     T.die_with_parent(cfg.get("launcher_pid"))
     logging.basicConfig(level="INFO", stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s")

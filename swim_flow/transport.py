@@ -159,6 +159,42 @@ class LivelinessSet:
             return True
 
 
+def run_then_exit(main: Callable[[], None]) -> None:
+    """Run a process's ``main`` and end the process with ``os._exit``, skipping finalization.
+
+    Zenoh's threads are native and can still be handing a sample to Python after a session has
+    closed; one that takes the GIL during interpreter finalization is ended with pthread_exit
+    through Rust frames and the process aborts ("FATAL: exception not rethrown", exit -6) after a
+    clean stop (seen on the policy node in a full test run). With no finalization there is no such
+    moment. What the interpreter would do at exit is done here: an uncaught exception is printed
+    (status 1), ``SystemExit(n)`` gives status n, ``SystemExit("message")`` prints it (status 1);
+    logging and the standard streams are flushed. ``main`` closes what must be closed itself.
+    """
+    import logging
+    import traceback
+
+    code = 0
+    try:
+        main()
+    except SystemExit as exc:
+        if exc.code is None or isinstance(exc.code, int):
+            code = exc.code or 0
+        else:
+            print(exc.code, file=sys.stderr)
+            code = 1
+    except BaseException:  # noqa: BLE001 - printed as the interpreter would, then status 1
+        traceback.print_exc()
+        code = 1
+    finally:
+        logging.shutdown()
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):  # a closed pipe: nothing more can be said
+                pass
+        os._exit(code)
+
+
 def die_with_parent(expected_ppid: int | None) -> None:
     """Ask Linux to SIGTERM us when the launcher dies (PR_SET_PDEATHSIG); exit if it already did."""
     if sys.platform.startswith("linux"):

@@ -1,6 +1,6 @@
 """How a node process ends: its exit status, its last words, and no abort while samples still arrive.
 
-A node process leaves through ``os._exit`` after closing its session (``swim_flow.node.main``), so
+Node and recorder processes leave through ``os._exit`` after closing (``transport.run_then_exit``), so
 what the interpreter would have done at exit - print an uncaught exception or a ``SystemExit``
 message, turn ``SystemExit(n)`` into status n - is done there and checked here.
 """
