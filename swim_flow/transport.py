@@ -186,6 +186,8 @@ def run_then_exit(main: Callable[[], None]) -> None:
         traceback.print_exc()
         code = 1
     finally:
+        # closed already: a late SIGTERM (a node's handler raises SystemExit) must not cut this short
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         logging.shutdown()
         for stream in (sys.stdout, sys.stderr):
             try:
