@@ -258,8 +258,7 @@ class Backstop:
         try:
             self.on_fire()
         finally:
-            logging.shutdown()
-            os._exit(self.code)
+            T.flush_and_exit(self.code)
 
 
 def _jsonable(o: Any) -> Any:

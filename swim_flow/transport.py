@@ -170,7 +170,6 @@ def run_then_exit(main: Callable[[], None]) -> None:
     (status 1), ``SystemExit(n)`` gives status n, ``SystemExit("message")`` prints it (status 1);
     logging and the standard streams are flushed. ``main`` closes what must be closed itself.
     """
-    import logging
     import traceback
 
     code = 0
@@ -188,13 +187,20 @@ def run_then_exit(main: Callable[[], None]) -> None:
     finally:
         # closed already: a late SIGTERM (a node's handler raises SystemExit) must not cut this short
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        logging.shutdown()
-        for stream in (sys.stdout, sys.stderr):
-            try:
-                stream.flush()
-            except (OSError, ValueError):  # a closed pipe: nothing more can be said
-                pass
-        os._exit(code)
+        flush_and_exit(code)
+
+
+def flush_and_exit(code: int) -> None:
+    """Flush logging and the standard streams, then end the process at once (``os._exit``)."""
+    import logging
+
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe: nothing more can be said
+            pass
+    os._exit(code)
 
 
 def die_with_parent(expected_ppid: int | None) -> None:
