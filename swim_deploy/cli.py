@@ -26,6 +26,10 @@ def register(subparsers) -> None:
     p.add_argument("--tries", type=_positive, default=1,
                    help="virtual rollouts per condition until one succeeds (SWIM re-planning; default 1 = the "
                         "paper's single rollout). In simulation this is pass@N: the planning world is the judge")
+    p.add_argument("--no-stop", action="store_true",
+                   help="run every rollout to --max-steps instead of stopping at virtual success, and judge "
+                        "where it ends: does the policy keep what it reached (a deployment that goes on "
+                        "querying, like direct, ends there)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_run)
 
@@ -54,7 +58,7 @@ def _run(args: argparse.Namespace) -> int:
 
     scores = evaluate_policy(args.policy, args.out, args.task, args.split, args.conditions,
                              args.execute, args.max_steps, args.seed, progress=not args.no_progress,
-                             phrasing=args.phrasing, tries=args.tries)
+                             phrasing=args.phrasing, tries=args.tries, stop_on_success=not args.no_stop)
     for s in scores.values():
         print(f"{s.task:9s} {s.successes:3d}/{s.trials:<3d} = {100 * s.rate:5.1f}%")
     print(f"results in {args.out}/summary.md, {args.out}/outcomes.png")

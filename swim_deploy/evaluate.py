@@ -58,12 +58,15 @@ def evaluate_policy(
     progress: bool = True,
     phrasing: str = "train",
     tries: int = 1,
+    stop_on_success: bool = True,
 ) -> dict[str, TaskScore]:
     """Roll the policy out on ``conditions`` (default: all) conditions per task; return scores.
 
     ``phrasing="heldout"`` words the instructions with templates never seen in training, which
     measures generalisation to unseen wording on the same scenes. ``tries``: virtual rollouts
-    per condition until one succeeds (module docstring).
+    per condition until one succeeds (module docstring). ``stop_on_success=False`` runs every
+    rollout to ``max_steps`` and judges where it ends: whether the policy keeps a success it
+    reached, which is what a deployment that goes on querying (direct) ends in.
     """
     if tries < 1:
         raise ValueError(f"tries must be >= 1, got {tries}")
@@ -85,14 +88,16 @@ def evaluate_policy(
             ok = 0
             for done, spec in enumerate(task_specs, start=1):
                 t0 = time.perf_counter()
-                plan = plan_sequence(policy, spec, env, execute_steps, max_steps, tries=tries, seed=seed)
+                plan = plan_sequence(policy, spec, env, execute_steps, max_steps, tries=tries,
+                                     stop_on_success=stop_on_success, seed=seed)
                 res = plan.result
                 ok += res.success
                 row = {
                     "condition_id": spec.condition_id, "task": task, "instruction": spec.instruction,
                     "target_shape": SHAPE_NAMES[spec.target.shape] if spec.target is not None else None,
                     "success": res.success, "reason": res.result.reason, "metrics": res.result.metrics,
-                    "steps": int(len(res.commands)), "queries": res.queries,
+                    "steps": int(len(res.commands)), "steps_to_success": res.steps_to_success,
+                    "queries": res.queries,
                     "policy_ms_per_query": 1000 * res.policy_seconds / max(res.queries, 1),
                     "tries": [bool(t.success) for t in plan.tries], "queries_all_tries": plan.queries,
                     "seconds": time.perf_counter() - t0, "marker_xy": _marker(spec, env),
@@ -106,7 +111,8 @@ def evaluate_policy(
             scores[task] = TaskScore(task, ok, len(task_specs))
     bar.close()
     env.close()
-    (out / "summary.md").write_text(summary_table(scores, policy_dir, f"{split} ({phrasing} phrasings)", tries)
+    (out / "summary.md").write_text(summary_table(scores, policy_dir, f"{split} ({phrasing} phrasings)", tries,
+                                                  rows if not stop_on_success else None, max_steps)
                                     + "\n" + template_table(rows) + "\n" + shape_table(rows))
     plot_outcomes(rows, out / "outcomes.png")
     return scores
@@ -120,14 +126,29 @@ def _marker(spec: SceneSpec, env) -> list[float]:
     return [float(v) for v in env.body_state().tip]
 
 
-def summary_table(scores: dict[str, TaskScore], policy_dir: str | Path, split: str, tries: int = 1) -> str:
+def summary_table(scores: dict[str, TaskScore], policy_dir: str | Path, split: str, tries: int = 1,
+                  went_on: list[dict] | None = None, max_steps: int = MAX_STEPS) -> str:
+    """The success-rate table; ``went_on``: the rows of rollouts that did not stop at a success,
+    whose table then also says how many reached one at a chunk end and how many of those kept it."""
     how = ("virtual rollout, 1 per condition" if tries == 1 else
            f"up to {tries} virtual rollouts per condition, the first success counts: pass@{tries}, the "
            "planning world being the judging world here")
-    lines = [f"# Success rates of `{policy_dir}` on {split} conditions ({how})", "",
-             "| task | successes | trials | success rate |", "|---|---|---|---|"]
+    if went_on is None:
+        lines = [f"# Success rates of `{policy_dir}` on {split} conditions ({how})", "",
+                 "| task | successes | trials | success rate |", "|---|---|---|---|"]
+        for s in scores.values():
+            lines.append(f"| {s.task} | {s.successes} | {s.trials} | {100 * s.rate:.0f}% |")
+        return "\n".join(lines) + "\n"
+    lines = [f"# Success rates of `{policy_dir}` on {split} conditions ({how}, never stopped: every rollout "
+             f"runs {max_steps} commands and is judged where it ends)", "",
+             "| task | successes at the end | trials | success rate | complete at a chunk end | of those, kept to the end |",
+             "|---|---|---|---|---|---|"]
     for s in scores.values():
-        lines.append(f"| {s.task} | {s.successes} | {s.trials} | {100 * s.rate:.0f}% |")
+        mine = [r for r in went_on if r["task"] == s.task]
+        reached = [r for r in mine if r.get("steps_to_success") is not None]
+        kept = sum(r["success"] for r in reached)
+        lines.append(f"| {s.task} | {s.successes} | {s.trials} | {100 * s.rate:.0f}% | {len(reached)} | "
+                     f"{kept} of {len(reached)} |")
     return "\n".join(lines) + "\n"
 
 

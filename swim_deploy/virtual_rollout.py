@@ -49,7 +49,8 @@ class RolloutResult:
     success: bool  # the virtual world's verdict on the final configuration
     result: SuccessResult
     queries: int
-    steps_to_success: int | None  # first chunk boundary at which the task was complete
+    steps_to_success: int | None  # first chunk boundary at which the task was complete (also when
+    # the rollout went on: ``success`` then says whether it still was at the end)
     policy_seconds: float  # time spent inside policy queries
     anchors: list[np.ndarray] = field(default_factory=list)  # VSP predictions per query (diagnostics)
 
@@ -118,9 +119,10 @@ def _rollout(policy: ChunkPolicy, spec: SceneSpec, env: SpiRobEnv, execute_steps
             executed.append(command.astype(np.float32))
             if on_step is not None:
                 on_step(obs, command)
-        if stop_on_success and evaluate(spec, env.body_state()).success:
-            done_at = len(executed)
-            break
+        if done_at is None and evaluate(spec, env.body_state()).success:
+            done_at = len(executed)  # judged at chunk ends, as the loop would stop there
+            if stop_on_success:
+                break
     result = evaluate(spec, env.body_state())
     return RolloutResult(
         commands=np.stack(executed) if executed else np.zeros((0, 2), np.float32),

@@ -97,6 +97,45 @@ def test_eval_with_tries_replans_a_failed_rollout_and_says_pass_at_n(tiny_policy
         evaluate_policy(tiny_policy, tmp_path / "none", ["packing"], conditions=1, tries=0, progress=False)
 
 
+def test_eval_no_stop_runs_every_rollout_to_the_end_and_judges_it_there(tiny_policy, tmp_path):
+    from spirob.env import SpiRobEnv
+    from spirob.sampling import sample_conditions
+    from spirob.success import evaluate
+
+    out = tmp_path / "on"
+    r = subprocess.run([sys.executable, "-m", "swim_flow.cli", "eval", "--policy", str(tiny_policy),
+                        "--out", str(out), "--task", "packing", "--conditions", "2", "--max-steps", "12",
+                        "--no-stop", "--no-progress"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    rows = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+    assert [row["steps"] for row in rows] == [12, 12] and [row["queries"] for row in rows] == [2, 2]  # 8 + 4
+    assert all(row["steps_to_success"] in (None, 8, 12) for row in rows)
+    env = SpiRobEnv(render=False)
+    for spec, row in zip(sample_conditions("packing", "test", n=2), rows):
+        env.reset(spec)
+        for command in row["commands"]:
+            env.step(np.array(command))
+        assert evaluate(spec, env.body_state()).success == row["success"]  # judged where it ended
+    summary = (out / "summary.md").read_text()
+    assert "never stopped: every rollout runs 12 commands" in summary
+    reached = sum(row["steps_to_success"] is not None for row in rows)
+    assert f"| packing | {sum(row['success'] for row in rows)} | 2 |" in summary and f"| {reached} |" in summary
+
+
+def test_summary_of_rollouts_that_went_on_counts_successes_reached_and_kept():
+    from swim_deploy.evaluate import TaskScore, summary_table
+
+    rows = [{"task": "grasping", "success": True, "steps_to_success": 24},
+            {"task": "grasping", "success": False, "steps_to_success": 16},  # reached, then undone
+            {"task": "grasping", "success": False, "steps_to_success": None},
+            {"task": "grasping", "success": True, "steps_to_success": None}]  # complete only at the end
+    table = summary_table({"grasping": TaskScore("grasping", 2, 4)}, "ckpt", "test", went_on=rows, max_steps=100)
+    assert "| grasping | 2 | 4 | 50% | 2 | 1 of 2 |" in table.splitlines()
+    assert "runs 100 commands" in table
+    plain = summary_table({"grasping": TaskScore("grasping", 2, 4)}, "ckpt", "test")
+    assert "| grasping | 2 | 4 | 50% |" in plain.splitlines() and "kept" not in plain
+
+
 def test_shape_table_counts_success_per_shape_and_grasping_failures_by_wrap():
     from swim_deploy.evaluate import shape_table
 

@@ -169,3 +169,33 @@ def test_when_no_try_succeeds_the_single_try_plan_is_sent(env):
     np.testing.assert_array_equal(plan.result.commands, single.commands)
     with pytest.raises(ValueError, match="tries must be >= 1"):
         plan_sequence(SeededPolicy(good=0), spec, env, tries=0)
+
+
+class ReleasingPolicy(RampPolicy):
+    """Ramps like ``RampPolicy`` for ``ramp_queries`` queries, then lets go (zero torque)."""
+
+    def __init__(self, side: int, peak: float, ramp_queries: int):
+        super().__init__(side, peak)
+        self.ramp_queries = ramp_queries
+
+    def predict(self, *args, **kwargs):
+        out = super().predict(*args, **kwargs)
+        if len(self.queries) > self.ramp_queries:
+            out.commands = np.zeros_like(out.commands)
+        return out
+
+
+def test_a_rollout_that_goes_on_says_when_it_first_succeeded_and_whether_it_kept_it(env):
+    spec = next(s for s in sample_conditions(Task.PACKING, "test", n=6) if s.direction.value == "left")
+    stopped = virtual_rollout(RampPolicy(side=0, peak=0.12), spec, env, execute_steps=8, max_steps=100)
+    assert stopped.success and stopped.steps_to_success == len(stopped.commands)
+    n = stopped.steps_to_success
+    kept = virtual_rollout(RampPolicy(side=0, peak=0.12), spec, env, execute_steps=8, max_steps=100,
+                           stop_on_success=False)
+    assert len(kept.commands) == 100 and kept.steps_to_success == n  # judged at the same chunk end
+    np.testing.assert_array_equal(kept.commands[:n], stopped.commands)
+    assert kept.success  # the ramp holds its peak: still packed after 100 commands
+    let_go = virtual_rollout(ReleasingPolicy(side=0, peak=0.12, ramp_queries=n // 8), spec, env, execute_steps=8,
+                             max_steps=60, stop_on_success=False)
+    assert let_go.steps_to_success == n and not let_go.success  # reached, then undone by the release
+    assert not np.any(let_go.commands[n:])
