@@ -201,6 +201,11 @@ class TrainConfig:
     # recipe differ by 3-6 held-out conditions). Measured on the shipped recipe at 0.999: no gain
     # beyond the spread between test draws (docs/policy.md, "Two more levers"), so it stays off.
     ema_decay: float = 0.0
+    # Tasks whose chunks past an episode's end are supervised as what the robot does there: hold the
+    # last command (empty: that padding is masked out of the loss). Why: demonstrations end 3 steps
+    # after the grasp, so nothing tells the policy to keep a wrap once it has one, and 29 of 61
+    # virtual grasps came undone when it went on querying (docs/policy.md, "A fifteenth lever").
+    hold_tasks: tuple[str, ...] = ()
     grounding_scenes: GroundingScenesConfig = field(default_factory=GroundingScenesConfig)
 
 
@@ -353,6 +358,9 @@ class SwimVLAConfig:
         for i, t in enumerate(tr.start_tasks):
             if t not in known:
                 raise ConfigError(f"train.start_tasks[{i}] must be one of {known}, got {t!r}")
+        for i, t in enumerate(tr.hold_tasks):
+            if t not in known:
+                raise ConfigError(f"train.hold_tasks[{i}] must be one of {known}, got {t!r}")
         for t, share in tr.task_shares.items():
             if t not in known:
                 raise ConfigError(f"train.task_shares.{t}: not a task (known: {known})")

@@ -48,7 +48,7 @@ class SyntheticDemoDataset:
         flat_a = act.reshape(-1, 2)
         self.stats = {"commands": _stats(flat_a), "tendons": _stats(self.tendons)}
         self.fingerprint = hashlib.sha256(json.dumps([n, seed, horizon, list(phrasings), pad_fraction, torque_scale]).encode()).hexdigest()[:16]
-        self.task = "reach"
+        self.task = "reaching"
 
     def __len__(self) -> int:
         return self.n

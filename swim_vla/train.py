@@ -57,6 +57,8 @@ def collate(items: list[dict]) -> dict[str, Any]:
         out["prev_command"] = torch.from_numpy(np.stack([it["prev_command"] for it in items]).astype(np.float32))
     if all("step" in it for it in items):  # commands executed before the sample (episode_clock)
         out["step"] = torch.tensor([int(it["step"]) for it in items], dtype=torch.long)
+    if all("task" in it for it in items):
+        out["task"] = [it["task"] for it in items]
     if all("target_uv" in it for it in items):
         out["target_uv"] = torch.from_numpy(np.stack([it["target_uv"] for it in items]).astype(np.float32))
     return out
@@ -112,8 +114,22 @@ def latest_checkpoint(out_dir: Path) -> Optional[Path]:
     return cands[-1] if cands else None
 
 
+def held_mask(batch: dict, hold_tasks: tuple[str, ...]) -> torch.Tensor:
+    """The batch's action mask with the padding past an episode's end unmasked for ``hold_tasks``:
+    the padding repeats the last command, which is what the robot holds once a sequence ends, so
+    for those tasks it is a target (``train.hold_tasks``), not a gap."""
+    mask = batch["action_mask"]
+    if not hold_tasks:
+        return mask
+    if "task" not in batch:
+        raise ConfigError("train.hold_tasks: the dataset's samples carry no task")
+    held = torch.tensor([t in hold_tasks for t in batch["task"]], dtype=torch.bool)
+    return mask | held[:, None]
+
+
 def _batch_to(batch: dict, device: torch.device, norms, shift_px: int = 0,
-              generator: Optional[torch.Generator] = None, clock: bool = False, last_command: bool = False) -> dict:
+              generator: Optional[torch.Generator] = None, clock: bool = False, last_command: bool = False,
+              hold_tasks: tuple[str, ...] = ()) -> dict:
     if "tendon_deltas" in norms and "prev_tendons" not in batch:
         raise ConfigError("tendon_velocity: the dataset's samples carry no prev_tendons")
     if clock and "step" not in batch:
@@ -129,7 +145,7 @@ def _batch_to(batch: dict, device: torch.device, norms, shift_px: int = 0,
                                  "tendon_deltas" in norms, batch["step"] if clock else None,
                                  batch["prev_command"] if last_command else None).to(device),
         "actions": norms["commands"].normalize(batch["actions"]).to(device),
-        "action_mask": batch["action_mask"].to(device),
+        "action_mask": held_mask(batch, hold_tasks).to(device),
         "anchors": anchors.to(device),
         "target_uv": None if target is None else target.to(device),
     }
@@ -321,7 +337,7 @@ def train(cfg: SwimVLAConfig, out_dir: str | Path, dataset: Any = None, data_dir
             if step >= total:
                 break
             b = _batch_to(batch, dev, norms, cfg.train.augment.shift_px, aug_gen, cfg.episode_clock,
-                          cfg.previous_command)
+                          cfg.previous_command, tuple(cfg.train.hold_tasks))
             with torch.autocast(device_type=dev.type, dtype=torch.bfloat16, enabled=bf16):
                 out = net(b["images"], b["instructions"], b["tendons"], b["actions"], b["action_mask"], b["anchors"],
                           b["target_uv"])

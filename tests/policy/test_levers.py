@@ -119,3 +119,38 @@ def test_classifier_free_guidance_trains_a_null_condition_and_steers_samples():
     with pytest.raises(ConfigError, match="cond_dropout"):
         tiny_config("swim_vla", **{"diffusion.cond_dropout": 1.0})
     assert SwimVLAModel(tiny_config("swim_vla")).head.null_cond is None  # old checkpoints: unchanged tensors
+
+
+def test_hold_tasks_make_the_padding_past_an_episode_end_a_target_for_those_tasks_only():
+    from swim_vla.train import held_mask
+
+    ds = SyntheticDemoDataset(16, seed=3)
+    b = collate([ds[i] for i in range(16)])
+    assert not b["action_mask"].all()  # some chunks run past their episode's end
+    assert held_mask(b, ("reaching",)).all()  # the synthetic samples are reaching ones
+    assert torch.equal(held_mask(b, ("grasping",)), b["action_mask"]) and torch.equal(held_mask(b, ()), b["action_mask"])
+    norms = normalizers_from_stats(ds.stats)
+    assert _batch_to(b, torch.device("cpu"), norms, hold_tasks=("reaching",))["action_mask"].all()
+    del b["task"]
+    with pytest.raises(ConfigError, match="hold_tasks: the dataset's samples carry no task"):
+        held_mask(b, ("reaching",))
+    with pytest.raises(ConfigError, match=r"train.hold_tasks\[1\] must be one of"):
+        tiny_config("swim_vla", **{"train.hold_tasks": ["grasping", "holding"]})
+
+
+def test_training_with_hold_tasks_supervises_the_padding(monkeypatch, tmp_path):
+    seen: list[torch.Tensor] = []
+    forward = SwimVLAModel.forward
+
+    def spy(self, images, instructions, tendons, actions, action_mask, *args, **kwargs):
+        seen.append(action_mask.clone())
+        return forward(self, images, instructions, tendons, actions, action_mask, *args, **kwargs)
+
+    monkeypatch.setattr(SwimVLAModel, "forward", spy)
+    ds = SyntheticDemoDataset(16, seed=3)
+    train(tiny_config("swim_vla"), tmp_path / "masked", dataset=ds, steps=4, progress=False)
+    assert not all(m.all() for m in seen)  # the same draws hold padding ...
+    seen.clear()
+    train(tiny_config("swim_vla", **{"train.hold_tasks": ["reaching"]}), tmp_path / "held", dataset=ds, steps=4,
+          progress=False)
+    assert len(seen) == 4 and all(m.all() for m in seen)  # ... which is supervised with hold_tasks
