@@ -4,6 +4,10 @@
 # has; going on querying for 100 steps (the direct deployment's case) undid 29 of the shipped
 # checkpoint's 61 virtual grasps on test draw 0. Holding the last command is what the robot does
 # once a sequence ends, so the padding is the true continuation, not a guess.
+# Measured (72.8 min): packing 50/50, reaching 123/150, grasping 175/300 (draws 0-2) against the
+# shipped 50, 133, 182; held-out phrasings 44 / 62 (45 / 61); never stopped (`swim-flow eval --no-stop`,
+# draw 0) 41 of 63 grasps kept to command 100 against 32 of 61; direct deployment on the twin,
+# grasping 10/20 against 9/20. Not adopted (docs/policy.md, "A fifteenth lever").
 name: swim_vla_hold
 horizon: 15
 action_dim: 2
