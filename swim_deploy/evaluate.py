@@ -133,22 +133,19 @@ def summary_table(scores: dict[str, TaskScore], policy_dir: str | Path, split: s
     how = ("virtual rollout, 1 per condition" if tries == 1 else
            f"up to {tries} virtual rollouts per condition, the first success counts: pass@{tries}, the "
            "planning world being the judging world here")
-    if went_on is None:
-        lines = [f"# Success rates of `{policy_dir}` on {split} conditions ({how})", "",
-                 "| task | successes | trials | success rate |", "|---|---|---|---|"]
-        for s in scores.values():
-            lines.append(f"| {s.task} | {s.successes} | {s.trials} | {100 * s.rate:.0f}% |")
-        return "\n".join(lines) + "\n"
-    lines = [f"# Success rates of `{policy_dir}` on {split} conditions ({how}, never stopped: every rollout "
-             f"runs {max_steps} commands and is judged where it ends)", "",
-             "| task | successes at the end | trials | success rate | complete at a chunk end | of those, kept to the end |",
-             "|---|---|---|---|---|---|"]
+    head, rule = "| task | successes | trials | success rate |", "|---|---|---|---|"
+    if went_on is not None:
+        how += f", never stopped: every rollout runs {max_steps} commands and is judged where it ends"
+        head = ("| task | successes at the end | trials | success rate | complete at a chunk end "
+                "| of those, kept to the end |")
+        rule += "---|---|"
+    lines = [f"# Success rates of `{policy_dir}` on {split} conditions ({how})", "", head, rule]
     for s in scores.values():
-        mine = [r for r in went_on if r["task"] == s.task]
-        reached = [r for r in mine if r.get("steps_to_success") is not None]
-        kept = sum(r["success"] for r in reached)
-        lines.append(f"| {s.task} | {s.successes} | {s.trials} | {100 * s.rate:.0f}% | {len(reached)} | "
-                     f"{kept} of {len(reached)} |")
+        line = f"| {s.task} | {s.successes} | {s.trials} | {100 * s.rate:.0f}% |"
+        if went_on is not None:
+            reached = [r for r in went_on if r["task"] == s.task and r.get("steps_to_success") is not None]
+            line += f" {len(reached)} | {sum(r['success'] for r in reached)} of {len(reached)} |"
+        lines.append(line)
     return "\n".join(lines) + "\n"
 
 

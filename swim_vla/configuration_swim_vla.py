@@ -355,12 +355,10 @@ class SwimVLAConfig:
         from spirob.scene import Task
 
         known = [t.value for t in Task]
-        for i, t in enumerate(tr.start_tasks):
-            if t not in known:
-                raise ConfigError(f"train.start_tasks[{i}] must be one of {known}, got {t!r}")
-        for i, t in enumerate(tr.hold_tasks):
-            if t not in known:
-                raise ConfigError(f"train.hold_tasks[{i}] must be one of {known}, got {t!r}")
+        for key in ("start_tasks", "hold_tasks"):
+            for i, t in enumerate(getattr(tr, key)):
+                if t not in known:
+                    raise ConfigError(f"train.{key}[{i}] must be one of {known}, got {t!r}")
         for t, share in tr.task_shares.items():
             if t not in known:
                 raise ConfigError(f"train.task_shares.{t}: not a task (known: {known})")
