@@ -411,11 +411,13 @@ def test_calibrate_command_usage_errors(tmp_path):
                 srv.publish(np.full((480, 640, 3), 128, np.uint8))
                 stop.wait(1 / 30)
 
-        threading.Thread(target=frames, daemon=True).start()
+        feeder = threading.Thread(target=frames, daemon=True)
+        feeder.start()
         with socket.socket() as s:
             s.bind(("127.0.0.1", 0))
             port = s.getsockname()[1]
         r = run("--camera", srv.url, "--table-pose", "0.2,0.2,0", "--place-board-url", f"http://127.0.0.1:{port}/board")
         stop.set()
+        feeder.join()  # before the server closes: a publish to a closed server raises in the thread
     assert r.returncode == 1 and f"--place-board-url http://127.0.0.1:{port}/board: request failed" in r.stderr
     assert "Connection refused" in r.stderr
