@@ -38,7 +38,8 @@ def register(subparsers: Any) -> None:
                    help="another expert for a task (repeatable): grasping=canonical gives consistent "
                         "grasps (no swing, near one profile, the four most alike: the shipped "
                         "checkpoint's data), grasping=feedback the closed-loop wrap controller "
-                        "(swim_demos/experts/wrap_feedback.py); default: each task's own expert")
+                        "(swim_demos/experts/wrap_feedback.py), grasping=robust the canonical grasps that "
+                        "survive most perturbed replays; default: each task's own expert")
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
     g.set_defaults(func=_generate)
 

@@ -204,7 +204,8 @@ _FACTORIES: dict[str, Callable[[], Expert]] = {}
 #: Other experts a task can be generated with (``--expert TASK=NAME``); the registry's is "default".
 _VARIANTS: dict[str, dict[str, str]] = {
     Task.GRASPING.value: {"feedback": "swim_demos.experts.wrap_feedback:FeedbackGraspingExpert",
-                          "canonical": "swim_demos.experts.grasping:CanonicalGraspingExpert"},
+                          "canonical": "swim_demos.experts.grasping:CanonicalGraspingExpert",
+                          "robust": "swim_demos.experts.grasping:RobustGraspingExpert"},
 }
 
 

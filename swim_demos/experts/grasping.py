@@ -214,3 +214,18 @@ class CanonicalGraspingExpert(GraspingExpert):
 
     def __init__(self, config: SearchConfig = replace(GRASP_SEARCH, selection="compact")):
         super().__init__(config)
+
+
+#: The robust variant's search: the canonical one, choosing the four that survive most of 8
+#: perturbed replays among up to 8 successes (``SearchConfig.robust_trials``).
+ROBUST_GRASP_SEARCH = replace(GRASP_SEARCH, selection="compact", robust_trials=8, robust_pool=8,
+                              robust_noise=0.008, robust_gain=0.05)
+
+
+class RobustGraspingExpert(CanonicalGraspingExpert):
+    """Canonical grasps chosen for a wide basin (``--expert grasping=robust``): of the successes,
+    the four that still grasp when their commands are perturbed the way an imitation errs (a gain
+    and correlated noise), so that the policy imitates grasps that tolerate its own error."""
+
+    def __init__(self, config: SearchConfig = ROBUST_GRASP_SEARCH):
+        super().__init__(config)

@@ -18,6 +18,14 @@ appended to the prefix up to that step and verified as a new candidate from rese
 stalls (a caught tip) or only passes transiently gets its release / hold-harder continuation at
 the moment it stalled rather than at a time fixed in advance by the profile.
 
+Robust choice (``SearchConfig.robust_trials``): the policy that imitates a demonstration never sends
+exactly its commands, so a grasp that holds only for those exact torques teaches a narrow target.
+With ``robust_trials`` = K the search goes on until ``robust_pool`` successes exist (or its budget
+ends), replays each of them K times with the same K perturbations (a per-replay gain on both drives
+and AR(1) noise per step, held ``robust_extend`` steps longer), and chooses the ``n`` demonstrations
+that grasp in most of those replays, as alike as the threshold allows among equally robust ones.
+The replays are judged like any candidate but do not count against ``max_rollouts``.
+
 Continuing from a state (``run_search(..., prefix=)``): every candidate starts with the same
 ``prefix`` of commands (what a policy executed, say) and goes on with a profile whose first
 ``CONTINUATION_BLEND`` steps are blended from the prefix's last command, so the expert plans from
@@ -33,8 +41,8 @@ from typing import Any, Callable, Protocol
 
 import numpy as np
 
-from swim_demos.experts.base import (ExpertPlanError, MAX_STEPS, SearchStats, min_distance, select_compact,
-                                    select_distinct)
+from swim_demos.experts.base import (ExpertPlanError, MAX_STEPS, SearchStats, distance_matrix, min_distance,
+                                    select_compact, select_distinct)
 
 
 #: ``SearchConfig.selection``: how the ``n`` demonstrations are chosen among the successes.
@@ -84,6 +92,16 @@ class SearchConfig:
     #: ``select_distinct``) or "compact" (as alike as the distinctness threshold allows,
     #: ``select_compact``).
     selection: str = "diverse"
+    #: Perturbed replays per success for the robust choice (module doc); 0 = off.
+    robust_trials: int = 0
+    #: Successes collected before choosing by robustness (fewer if the budget ends first).
+    robust_pool: int = 8
+    #: Perturbations: the per-step noise's std (N m, AR(1) with ``robust_rho``) and the std of a
+    #: gain on both drives per replay; replays hold the last command ``robust_extend`` steps longer.
+    robust_noise: float = 0.004
+    robust_rho: float = 0.8
+    robust_gain: float = 0.04
+    robust_extend: int = 10
 
     def validate(self) -> "SearchConfig":
         for name in ("batch", "max_rollouts", "hold"):
@@ -95,6 +113,12 @@ class SearchConfig:
             raise ValueError("SearchConfig.local_std / cem_min_std: must be > 0")
         if self.branch_sources < 0:
             raise ValueError(f"SearchConfig.branch_sources: must be >= 0, got {self.branch_sources}")
+        if self.robust_trials < 0:
+            raise ValueError(f"SearchConfig.robust_trials: must be >= 0, got {self.robust_trials}")
+        if self.robust_trials and self.robust_pool < 1:
+            raise ValueError(f"SearchConfig.robust_pool: must be >= 1, got {self.robust_pool}")
+        if self.robust_noise < 0 or self.robust_gain < 0 or not 0 <= self.robust_rho < 1:
+            raise ValueError("SearchConfig.robust_noise / robust_gain: must be >= 0, robust_rho in [0, 1)")
         if self.selection not in SELECTIONS:
             raise ValueError(f"SearchConfig.selection: must be one of {', '.join(SELECTIONS)}, got {self.selection!r}")
         return self
@@ -278,7 +302,9 @@ def run_search(spec: Any, family: ProfileFamily, rng: np.random.Generator, n: in
                 for tail in tails(np.asarray(c.commands[c.best_step], np.float64)):
                     seq = np.concatenate([prefix, np.asarray(tail, np.float64)])[: MAX_STEPS - cfg.hold]
                     branches.append(Candidate(None, seq, origin="branch"))
-        if len(pool) >= n:
+        if cfg.robust_trials and len(pool) < max(n, cfg.robust_pool):
+            pass  # the robust choice wants a larger pool while the budget lasts
+        elif len(pool) >= n:
             chosen = select([c.accepted for c in pool], n, thr)
             if chosen is not None:
                 break
@@ -288,6 +314,14 @@ def run_search(spec: Any, family: ProfileFamily, rng: np.random.Generator, n: in
             elite = np.array([c.x for c in sorted(scored, key=lambda c: -c.score)[:k]])
             mean = elite.mean(axis=0)
             std = np.maximum(elite.std(axis=0), cfg.cem_min_std)
+    if cfg.robust_trials and len(pool) >= n:
+        rates = robustness([c.accepted for c in pool], env, spec, score_fn, cfg, rng, check, start,
+                           (tmin, top), stats)
+        robust = select_robust([c.accepted for c in pool], rates, n, thr)
+        chosen = robust if robust is not None else select([c.accepted for c in pool], n, thr)
+        if chosen is not None:
+            stats.extra.update({"robust_pool": len(pool), "robust_pool_mean": float(np.mean(rates)),
+                                "robust_chosen_mean": float(np.mean(rates[chosen]))})
     stats.seconds = time.perf_counter() - t0
     stats.extra.update({"best_score": float(best_score), "successes": len(pool),
                    "from_cocontraction": sum(c.origin == "cocontraction" for c in pool),
@@ -297,6 +331,68 @@ def run_search(spec: Any, family: ProfileFamily, rng: np.random.Generator, n: in
             f"{spec.condition_id}: {label} found {len(pool)} successful sequences in {stats.rollouts} "
             f"rollouts (best score {best_score:.3g}) but not {n} mutually distinct ones")
     return [pool[i].accepted.astype(np.float32) for i in chosen]
+
+
+def perturbations(cfg: SearchConfig, rng: np.random.Generator, steps: int = MAX_STEPS
+                  ) -> list[tuple[float, np.ndarray]]:
+    """``robust_trials`` (gain, (steps, 2) AR(1) noise) pairs: the same ones for every success."""
+    out = []
+    scale = cfg.robust_noise * np.sqrt(1 - cfg.robust_rho ** 2)
+    for _ in range(cfg.robust_trials):
+        gain = 1.0 + cfg.robust_gain * float(rng.standard_normal())
+        eps = rng.standard_normal((steps, 2))
+        noise = np.zeros((steps, 2))
+        noise[0] = cfg.robust_noise * eps[0]
+        for t in range(1, steps):
+            noise[t] = cfg.robust_rho * noise[t - 1] + scale * eps[t]
+        out.append((gain, noise))
+    return out
+
+
+def robustness(seqs: list[np.ndarray], env: Any, spec: Any, score_fn: Callable[[Any], float],
+               cfg: SearchConfig, rng: np.random.Generator, check: Callable[[Any], bool] | None,
+               start: int, limits: tuple[float, float], stats: SearchStats) -> np.ndarray:
+    """Share of the perturbed replays (module doc) in which each sequence still succeeds."""
+    lo, hi = limits
+    draws = perturbations(cfg, rng)
+    rates = np.zeros(len(seqs))
+    for i, seq in enumerate(seqs):
+        seq = np.asarray(seq, np.float64)
+        longer = np.concatenate([seq, np.repeat(seq[-1:], cfg.robust_extend, axis=0)])[:MAX_STEPS]
+        wins = 0
+        for gain, noise in draws:
+            cmds = longer.copy()
+            cmds[start:] = np.clip(gain * cmds[start:] + noise[start:len(cmds)], lo, hi)
+            ok, _, _ = rollout(env, spec, cmds, score_fn, True, cfg.hold, check, start=start)
+            wins += ok is not None
+        rates[i] = wins / len(draws)
+    stats.extra["robust_rollouts"] = len(seqs) * len(draws)
+    return rates
+
+
+def select_robust(candidates: list[np.ndarray], rates: np.ndarray, n: int, threshold: float
+                  ) -> list[int] | None:
+    """``n`` candidates with all pairwise distances >= threshold, the most robust first.
+
+    Greedy: start from the most robust (the earliest among ties); then add, among those still
+    ``threshold`` from every chosen one, the most robust, ties broken by the smallest farthest
+    distance to the chosen ones (as ``select_compact``). None if no such subset is found."""
+    m = len(candidates)
+    if m < n:
+        return None
+    dist = distance_matrix(candidates)
+    order = sorted(range(m), key=lambda k: (-rates[k], k))
+    for first in order[: min(m, 8)]:
+        chosen = [first]
+        while len(chosen) < n:
+            near = dist[:, chosen]
+            ok = [k for k in range(m) if k not in chosen and near[k].min() >= threshold]
+            if not ok:
+                break
+            chosen.append(min(ok, key=lambda k: (-rates[k], near[k].max())))
+        if len(chosen) == n:
+            return chosen
+    return None
 
 
 # ----- profile primitives ------------------------------------------------------------------------
