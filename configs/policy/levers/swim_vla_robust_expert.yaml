@@ -6,6 +6,9 @@
 # nearest demonstration by ~12 mN m per step on its own training frames; the robust expert keeps,
 # of up to 8+ canonical successes, the four that still grasp in most of 8 replays perturbed by about
 # that much (a 5 % gain, 8 mN m AR(1) noise), so that the policy imitates grasps its own error keeps.
+# Measured (65.1 min): packing 50/50, reaching 130/150, grasping 195/300 (draws 0-2; 311/500 over five
+# draws against 306) against the shipped 50, 133, 182; held-out phrasings 48 / 61 (45 / 60). Within the
+# draws' spread: not adopted (docs/policy.md, "A sixteenth lever").
 name: swim_vla_robust_expert
 horizon: 15
 action_dim: 2
