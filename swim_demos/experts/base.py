@@ -151,18 +151,26 @@ def select_compact(candidates: list[np.ndarray], n: int, threshold: float) -> li
     ``select_distinct``: demonstrations of one condition that differ only as much as they must.
     Returns indices into ``candidates`` or None if no such subset was found greedily.
     """
-    m = len(candidates)
-    if m < n:
+    if len(candidates) < n:
         return None
-    dist = distance_matrix(candidates)
-    for start in range(min(m, 8)):
+    return greedy_select(distance_matrix(candidates), n, threshold, range(len(candidates)),
+                         lambda k, near: near.max())
+
+
+def greedy_select(dist: np.ndarray, n: int, threshold: float, starts: Any,
+                  rank: Callable[[int, np.ndarray], Any]) -> list[int] | None:
+    """Grow a set of ``n`` from each of the first 8 ``starts`` in turn: at each step add, among the
+    candidates ``threshold`` from every chosen one, the one ``rank(k, distances to the chosen)``
+    puts first. The first set that reaches ``n`` wins; None if none does."""
+    m = len(dist)
+    for start in list(starts)[:8]:
         chosen = [start]
         while len(chosen) < n:
             near = dist[:, chosen]
             ok = [k for k in range(m) if k not in chosen and near[k].min() >= threshold]
             if not ok:
                 break
-            chosen.append(min(ok, key=lambda k: near[k].max()))
+            chosen.append(min(ok, key=lambda k: rank(k, near[k])))
         if len(chosen) == n:
             return chosen
     return None

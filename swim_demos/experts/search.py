@@ -41,8 +41,8 @@ from typing import Any, Callable, Protocol
 
 import numpy as np
 
-from swim_demos.experts.base import (ExpertPlanError, MAX_STEPS, SearchStats, distance_matrix, min_distance,
-                                    select_compact, select_distinct)
+from swim_demos.experts.base import (ExpertPlanError, MAX_STEPS, SearchStats, distance_matrix, greedy_select,
+                                    min_distance, select_compact, select_distinct)
 
 
 #: ``SearchConfig.selection``: how the ``n`` demonstrations are chosen among the successes.
@@ -377,22 +377,11 @@ def select_robust(candidates: list[np.ndarray], rates: np.ndarray, n: int, thres
     Greedy: start from the most robust (the earliest among ties); then add, among those still
     ``threshold`` from every chosen one, the most robust, ties broken by the smallest farthest
     distance to the chosen ones (as ``select_compact``). None if no such subset is found."""
-    m = len(candidates)
-    if m < n:
+    if len(candidates) < n:
         return None
-    dist = distance_matrix(candidates)
-    order = sorted(range(m), key=lambda k: (-rates[k], k))
-    for first in order[: min(m, 8)]:
-        chosen = [first]
-        while len(chosen) < n:
-            near = dist[:, chosen]
-            ok = [k for k in range(m) if k not in chosen and near[k].min() >= threshold]
-            if not ok:
-                break
-            chosen.append(min(ok, key=lambda k: (-rates[k], near[k].max())))
-        if len(chosen) == n:
-            return chosen
-    return None
+    order = sorted(range(len(candidates)), key=lambda k: (-rates[k], k))
+    return greedy_select(distance_matrix(candidates), n, threshold, order,
+                         lambda k, near: (-rates[k], near.max()))
 
 
 # ----- profile primitives ------------------------------------------------------------------------
