@@ -218,8 +218,7 @@ class CanonicalGraspingExpert(GraspingExpert):
 
 #: The robust variant's search: the canonical one, choosing the four that survive most of 8
 #: perturbed replays among up to 8 successes (``SearchConfig.robust_trials``).
-ROBUST_GRASP_SEARCH = replace(GRASP_SEARCH, selection="compact", robust_trials=8, robust_pool=8,
-                              robust_noise=0.008, robust_gain=0.05)
+ROBUST_GRASP_SEARCH = replace(GRASP_SEARCH, selection="compact", robust_trials=8, robust_pool=8)
 
 
 class RobustGraspingExpert(CanonicalGraspingExpert):

@@ -98,9 +98,11 @@ class SearchConfig:
     robust_pool: int = 8
     #: Perturbations: the per-step noise's std (N m, AR(1) with ``robust_rho``) and the std of a
     #: gain on both drives per replay; replays hold the last command ``robust_extend`` steps longer.
-    robust_noise: float = 0.004
+    #: The defaults: about the shipped policy's distance from its nearest demonstration (12-13 mN m
+    #: per step, docs/policy.md "A sixteenth lever").
+    robust_noise: float = 0.008
     robust_rho: float = 0.8
-    robust_gain: float = 0.04
+    robust_gain: float = 0.05
     robust_extend: int = 10
 
     def validate(self) -> "SearchConfig":
@@ -315,10 +317,10 @@ def run_search(spec: Any, family: ProfileFamily, rng: np.random.Generator, n: in
             mean = elite.mean(axis=0)
             std = np.maximum(elite.std(axis=0), cfg.cem_min_std)
     if cfg.robust_trials and len(pool) >= n:
-        rates = robustness([c.accepted for c in pool], env, spec, score_fn, cfg, rng, check, start,
-                           (tmin, top), stats)
-        robust = select_robust([c.accepted for c in pool], rates, n, thr)
-        chosen = robust if robust is not None else select([c.accepted for c in pool], n, thr)
+        seqs = [c.accepted for c in pool]
+        rates = robustness(seqs, env, spec, score_fn, cfg, rng, check, start, (tmin, top), stats)
+        robust = select_robust(seqs, rates, n, thr)
+        chosen = robust if robust is not None else select(seqs, n, thr)
         if chosen is not None:
             stats.extra.update({"robust_pool": len(pool), "robust_pool_mean": float(np.mean(rates)),
                                 "robust_chosen_mean": float(np.mean(rates[chosen]))})
