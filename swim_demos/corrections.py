@@ -327,7 +327,7 @@ def correct(cfg: CorrectConfig) -> dict[str, Any]:
     if experts:
         identity["experts"] = experts
     out.mkdir(parents=True, exist_ok=True)
-    with lock_dataset(out):
+    with lock_dataset(out, "correction run"):
         manifest = _open_manifest(cfg, identity)
         removed = remove_partial(out)
         if removed:

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from swim_demos import format as fmt
+from swim_flow.folder_lock import lock_folder
 
 
 @dataclass
@@ -192,14 +193,6 @@ def create_manifest(root: str | Path, identity: dict[str, Any]) -> dict[str, Any
     return manifest
 
 
-def lock_dataset(root: Path) -> Any:
+def lock_dataset(root: Path, job: str = "generation") -> Any:
     """An exclusive lock on DIR/.lock: two generations into one folder would clobber each other."""
-    import fcntl
-
-    fh = open(root / ".lock", "w")
-    try:
-        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        fh.close()
-        raise RuntimeError(f"{root / '.lock'}: another generation is writing into {root}") from None
-    return fh
+    return lock_folder(root, job)

@@ -22,6 +22,7 @@ import torch.distributed as dist
 from torch.utils.data import DataLoader, DistributedSampler, RandomSampler, WeightedRandomSampler
 
 from swim_flow.errors import UserError
+from swim_flow.folder_lock import lock_folder
 
 from .augment import random_shift
 from .checkpoint import load_ema, load_model, load_optimizer, read_checkpoint, save_checkpoint
@@ -224,9 +225,22 @@ def train(cfg: SwimVLAConfig, out_dir: str | Path, dataset: Any = None, data_dir
           steps: Optional[int] = None, resume: bool = False, device: Optional[str] = None,
           progress: bool = True) -> dict[str, Any]:
     """Train ``cfg`` on ``dataset`` (or ``swim_demos.dataset.DemoDataset(data_dir)``); returns the
-    last logged metrics and output paths. ``steps`` overrides ``cfg.train.steps``."""
+    last logged metrics and output paths. ``steps`` overrides ``cfg.train.steps``.
+
+    The main process holds ``out_dir``'s lock for the whole run: a second training into the same
+    folder is refused (FolderBusyError) instead of restarting its metrics and checkpoints."""
     rank, world, local_rank = _dist_setup()
-    out_dir = Path(out_dir)
+    lock = lock_folder(out_dir, "training") if rank == 0 else None
+    try:
+        return _train(cfg, Path(out_dir), dataset, data_dir, steps, resume, device, progress, rank, world, local_rank)
+    finally:
+        if lock is not None:
+            lock.close()
+
+
+def _train(cfg: SwimVLAConfig, out_dir: Path, dataset: Any, data_dir: Optional[str | Path], steps: Optional[int],
+           resume: bool, device: Optional[str], progress: bool, rank: int, world: int, local_rank: int
+           ) -> dict[str, Any]:
     total = int(steps or cfg.train.steps)
     if device is None:
         device = f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu"

@@ -298,9 +298,11 @@ def test_unsolved_slot_is_filled_by_a_redraw_and_resume_keeps_it(tmp_path: Path)
 def test_second_generation_into_same_folder_is_refused(tmp_path: Path) -> None:
     from swim_demos.writer import lock_dataset
 
+    from swim_flow.folder_lock import FolderBusyError
+
     held = lock_dataset(tmp_path)
     try:
-        with pytest.raises(RuntimeError, match="another generation"):
+        with pytest.raises(FolderBusyError, match=r"another generation \(pid \d+\) is writing"):
             generate(GenerateConfig(out=str(tmp_path), tasks=("packing",), conditions=1, progress=False))
     finally:
         held.close()

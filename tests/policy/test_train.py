@@ -40,6 +40,24 @@ def test_train_writes_outputs_and_resumes(tmp_path):
         train(cfg, tmp_path, dataset=SyntheticDemoDataset(8, seed=2), steps=9, resume=True, progress=False)
 
 
+def test_second_training_into_a_busy_folder_is_refused_and_leaves_the_first_intact(tmp_path):
+    """Two trainings into one --out interleaved: the second restarted metrics.csv under the first."""
+    from swim_flow.folder_lock import FolderBusyError, lock_folder
+
+    ds = SyntheticDemoDataset(8, seed=1)
+    cfg = tiny_config("swim_vla", **{"train.checkpoint_every": 2, "train.log_every": 1, "train.batch_size": 4})
+    train(cfg, tmp_path, dataset=ds, steps=2, progress=False)
+    before = (tmp_path / "metrics.csv").read_bytes()
+    held = lock_folder(tmp_path, "training")  # the first run, still going
+    try:
+        with pytest.raises(FolderBusyError, match=r"another training \(pid \d+\) is writing into this folder"):
+            train(cfg, tmp_path, dataset=ds, steps=4, progress=False)
+        assert (tmp_path / "metrics.csv").read_bytes() == before
+    finally:
+        held.close()
+    assert train(cfg, tmp_path, dataset=ds, steps=4, resume=True, progress=False)["steps"] == 4
+
+
 def _tensors(ckpt, name: str = "model.safetensors") -> dict:
     from safetensors.torch import load_file
 
