@@ -23,8 +23,8 @@ if [ -n "$BASE" ]; then
     if [ -d "$D" ]; then echo "[scaling] $D exists: resuming it (BASE_DATASET not copied)"; else cp -a "$BASE" "$D"; fi
 fi
 mkdir -p "$OUT"
-for task_count in packing:18 reaching:32 grasping:148; do
-    task="${task_count%%:*}"; n=$(( ${task_count##*:} * FACTOR ))
+for task in packing reaching grasping; do
+    n=$(( $(.venv/bin/python -c "from spirob.sampling import default_count; print(default_count('$task', 'train'))") * FACTOR ))
     echo "[scaling] $task: $n training conditions"
     "$SF" demos generate --out "$D" --expert grasping=canonical --task "$task" --conditions "$n" --no-progress \
         > "$OUT/generate_$task.log" 2>&1 || { echo "[scaling] generation failed: $OUT/generate_$task.log" >&2; exit 1; }

@@ -326,7 +326,6 @@ def correct(cfg: CorrectConfig) -> dict[str, Any]:
     experts = fmt.dataset_experts(src_manifest)
     if experts:
         identity["experts"] = experts
-    out.mkdir(parents=True, exist_ok=True)
     with lock_dataset(out, "correction run"):
         manifest = _open_manifest(cfg, identity)
         removed = remove_partial(out)

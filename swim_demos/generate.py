@@ -318,7 +318,6 @@ def generate(cfg: GenerateConfig) -> dict[str, Any]:
     for task in cfg.tasks:  # fail before any work if a task has no expert (ExpertUnavailable)
         get_expert(task, cfg.expert_of(task))
     root = Path(cfg.out)
-    root.mkdir(parents=True, exist_ok=True)
     lock = lock_dataset(root)
     try:
         return _generate_locked(cfg, root)

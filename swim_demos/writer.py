@@ -194,5 +194,6 @@ def create_manifest(root: str | Path, identity: dict[str, Any]) -> dict[str, Any
 
 
 def lock_dataset(root: Path, job: str = "generation") -> Any:
-    """An exclusive lock on DIR/.lock: two generations into one folder would clobber each other."""
+    """An exclusive lock on DIR/.lock (DIR created if missing): two generations into one folder would
+    clobber each other."""
     return lock_folder(root, job)
