@@ -30,6 +30,12 @@ def register(subparsers) -> None:
                    help="run every rollout to --max-steps instead of stopping at virtual success, and judge "
                         "where it ends: does the policy keep what it reached (a deployment that goes on "
                         "querying, like direct, ends there)")
+    p.add_argument("--ensemble", type=_decay, default=None, metavar="M",
+                   help="temporal ensembling (ACT): each command is the mean of every chunk's prediction of its "
+                        "step, weighted exp(-M i) from the oldest (default: off, the newest chunk only, the paper's)")
+    p.add_argument("--judge-every", type=_positive, default=None, metavar="N",
+                   help="judge completion every N steps instead of at each query's end (e.g. 8 with --execute 1, "
+                        "to stop where the paper's K = 8 would)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_run)
 
@@ -41,6 +47,16 @@ def _positive(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def _decay(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}") from None
+    if not value >= 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text}")
     return value
 
 
@@ -58,7 +74,8 @@ def _run(args: argparse.Namespace) -> int:
 
     scores = evaluate_policy(args.policy, args.out, args.task, args.split, args.conditions,
                              args.execute, args.max_steps, args.seed, progress=not args.no_progress,
-                             phrasing=args.phrasing, tries=args.tries, stop_on_success=not args.no_stop)
+                             phrasing=args.phrasing, tries=args.tries, stop_on_success=not args.no_stop,
+                             ensemble=args.ensemble, judge_every=args.judge_every)
     for s in scores.values():
         print(f"{s.task:9s} {s.successes:3d}/{s.trials:<3d} = {100 * s.rate:5.1f}%")
     print(f"results in {args.out}/summary.md, {args.out}/outcomes.png")

@@ -59,6 +59,8 @@ def evaluate_policy(
     phrasing: str = "train",
     tries: int = 1,
     stop_on_success: bool = True,
+    ensemble: float | None = None,
+    judge_every: int | None = None,
 ) -> dict[str, TaskScore]:
     """Roll the policy out on ``conditions`` (default: all) conditions per task; return scores.
 
@@ -66,7 +68,9 @@ def evaluate_policy(
     measures generalisation to unseen wording on the same scenes. ``tries``: virtual rollouts
     per condition until one succeeds (module docstring). ``stop_on_success=False`` runs every
     rollout to ``max_steps`` and judges where it ends: whether the policy keeps a success it
-    reached, which is what a deployment that goes on querying (direct) ends in.
+    reached, which is what a deployment that goes on querying (direct) ends in. ``ensemble`` and
+    ``judge_every``: temporal ensembling of the chunks and how often completion is judged
+    (``virtual_rollout``).
     """
     if tries < 1:
         raise ValueError(f"tries must be >= 1, got {tries}")
@@ -89,7 +93,8 @@ def evaluate_policy(
             for done, spec in enumerate(task_specs, start=1):
                 t0 = time.perf_counter()
                 plan = plan_sequence(policy, spec, env, execute_steps, max_steps, tries=tries,
-                                     stop_on_success=stop_on_success, seed=seed)
+                                     stop_on_success=stop_on_success, seed=seed, ensemble=ensemble,
+                                     judge_every=judge_every)
                 res = plan.result
                 ok += res.success
                 row = {
@@ -113,7 +118,8 @@ def evaluate_policy(
     env.close()
     (out / "summary.md").write_text(summary_table(scores, policy_dir, f"{split} ({phrasing} phrasings)", tries,
                                                   rows if not stop_on_success else None, max_steps)
-                                    + "\n" + template_table(rows) + "\n" + shape_table(rows))
+                                    + "\n" + execution_line(execute_steps, ensemble, judge_every) + "\n\n"
+                                    + template_table(rows) + "\n" + shape_table(rows))
     plot_outcomes(rows, out / "outcomes.png")
     return scores
 
@@ -147,6 +153,16 @@ def summary_table(scores: dict[str, TaskScore], policy_dir: str | Path, split: s
             line += f" {len(reached)} | {sum(r['success'] for r in reached)} of {len(reached)} |"
         lines.append(line)
     return "\n".join(lines) + "\n"
+
+
+def execution_line(execute_steps: int, ensemble: float | None, judge_every: int | None) -> str:
+    """How the rollouts executed the chunks, so that summaries of different settings are not confused."""
+    line = f"Executed per query: K = {execute_steps} commands"
+    line += (f"; temporal ensemble of the chunks, decay m = {ensemble:g}" if ensemble is not None
+             else "; the newest chunk only")
+    line += ("; completion judged at each query's end" if judge_every is None
+             else f"; completion judged every {judge_every} steps")
+    return line + "."
 
 
 def _grouped(rows: list[dict], label) -> list[tuple[str, str, list[dict]]]:

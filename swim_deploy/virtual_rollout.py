@@ -21,6 +21,8 @@ from spirob.env import Observation, SpiRobEnv
 from spirob.scene import SceneSpec
 from spirob.success import SuccessResult, evaluate
 
+from .temporal_ensemble import TemporalEnsemble
+
 #: Paper defaults: H = 15 predicted, K = 8 executed per query, 10 Hz.
 EXECUTE_STEPS = 8
 #: Longest sequence built; the experts' longest demonstrations are well under this (10 s).
@@ -66,6 +68,8 @@ def virtual_rollout(
     on_step: Callable[[Observation, np.ndarray], None] | None = None,
     on_query: Callable[[Observation, object], None] | None = None,
     render_between_queries: bool = False,
+    ensemble: float | None = None,
+    judge_every: int | None = None,
 ) -> RolloutResult:
     """Build the complete command sequence for ``spec`` by querying ``policy`` in simulation.
 
@@ -74,23 +78,31 @@ def virtual_rollout(
     Only the frames the policy reads are rendered (the one before each query): rendering is most
     of a step's cost and does not touch the physics, so U is the same either way;
     ``render_between_queries`` renders every step's observation too (``obs.image`` in ``on_step``).
+    ``ensemble``: the decay m of a temporal ensemble (``temporal_ensemble``): each executed command
+    is the weighted mean of every chunk's prediction of its step, not the newest chunk's alone
+    (None: off, the paper's). ``judge_every``: the virtual world judges completion every that many
+    steps instead of at each query's end (the same for K = 8 and 8; it keeps runs that query at
+    another K judged as often as the paper's).
     """
     if execute_steps < 1:
         raise ValueError(f"execute_steps must be >= 1, got {execute_steps}")
     if max_steps < 1:
         raise ValueError(f"max_steps must be >= 1, got {max_steps}")
+    if judge_every is not None and judge_every < 1:
+        raise ValueError(f"judge_every must be >= 1, got {judge_every}")
+    blend = TemporalEnsemble(ensemble) if ensemble is not None else None
     env = env if env is not None else SpiRobEnv(render=True)
     renders = env.render_enabled
     try:
         return _rollout(policy, spec, env, execute_steps, max_steps, stop_on_success, seed, on_step, on_query,
-                        render_between_queries, renders)
+                        render_between_queries, renders, blend, judge_every)
     finally:
         env.render_enabled = renders  # left as it was, whatever happens inside
 
 
 def _rollout(policy: ChunkPolicy, spec: SceneSpec, env: SpiRobEnv, execute_steps: int, max_steps: int,
              stop_on_success: bool, seed: int, on_step, on_query, render_between_queries: bool,
-             renders: bool) -> RolloutResult:
+             renders: bool, blend: TemporalEnsemble | None, judge_every: int | None) -> RolloutResult:
     obs = env.reset(spec)
     previous = None  # the tendon lengths one step before the observation (at rest: none)
     executed: list[np.ndarray] = []
@@ -111,6 +123,9 @@ def _rollout(policy: ChunkPolicy, spec: SceneSpec, env: SpiRobEnv, execute_steps
         if chunk.ndim != 2 or chunk.shape[1] != 2 or chunk.shape[0] < execute_steps:
             raise ValueError(f"policy returned a chunk of shape {chunk.shape}; need (>= {execute_steps}, 2)")
         todo = chunk[: min(execute_steps, max_steps - len(executed))]
+        if blend is not None:
+            blend.add(len(executed), chunk)
+            todo = np.stack([blend.command(len(executed) + i) for i in range(len(todo))])
         for i, command in enumerate(todo):
             command = np.clip(command, env.command_low, env.command_high)
             env.render_enabled = renders and (render_between_queries or i == len(todo) - 1)
@@ -119,10 +134,13 @@ def _rollout(policy: ChunkPolicy, spec: SceneSpec, env: SpiRobEnv, execute_steps
             executed.append(command.astype(np.float32))
             if on_step is not None:
                 on_step(obs, command)
-        if done_at is None and evaluate(spec, env.body_state()).success:
-            done_at = len(executed)  # judged at chunk ends, as the loop would stop there
-            if stop_on_success:
-                break
+            judge_now = (i == len(todo) - 1) if judge_every is None else len(executed) % judge_every == 0
+            if judge_now and done_at is None and evaluate(spec, env.body_state()).success:
+                done_at = len(executed)  # judged where the loop would stop
+                if stop_on_success:
+                    break
+        if done_at is not None and stop_on_success:
+            break
     result = evaluate(spec, env.body_state())
     return RolloutResult(
         commands=np.stack(executed) if executed else np.zeros((0, 2), np.float32),
@@ -178,7 +196,8 @@ def plan_sequence(
 
     Only the virtual world judges here; on a robot its verdict is a prediction, which is what
     ``swim-flow trials`` measures against the referee. ``on_try(k, seed)`` is called before try k;
-    ``callbacks`` (``on_step``, ``on_query``, ``render_between_queries``) go to every try.
+    ``callbacks`` (``on_step``, ``on_query``, ``render_between_queries``, ``ensemble``,
+    ``judge_every``) go to every try.
     """
     if tries < 1:
         raise ValueError(f"tries must be >= 1, got {tries}")

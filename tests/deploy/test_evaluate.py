@@ -176,3 +176,29 @@ def test_eval_summary_breaks_grasping_down_per_target_shape(tiny_policy, tmp_pat
                   and line.split(" | ")[1] in SHAPE_NAMES.values()]
     assert sum(int(line.split(" | ")[3]) for line in shape_rows) == 2
     assert sum(int(line.split(" | ")[2]) for line in shape_rows) == scores["grasping"].successes
+
+
+def test_eval_ensemble_queries_every_step_and_says_how_it_executed(tiny_policy, tmp_path):
+    out = tmp_path / "ens"
+    r = subprocess.run([sys.executable, "-m", "swim_flow.cli", "eval", "--policy", str(tiny_policy),
+                        "--out", str(out), "--task", "packing", "--conditions", "1", "--max-steps", "6",
+                        "--execute", "1", "--ensemble", "0.01", "--judge-every", "8", "--no-stop", "--no-progress"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    (row,) = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+    assert row["steps"] == 6 and row["queries"] == 6
+    summary = (out / "summary.md").read_text()
+    assert ("K = 1 commands; temporal ensemble of the chunks, decay m = 0.01; completion judged every 8 steps"
+            in summary)
+    plain = tmp_path / "plain"
+    evaluate_args = ["--task", "packing", "--conditions", "1", "--max-steps", "6", "--no-progress"]
+    r = subprocess.run([sys.executable, "-m", "swim_flow.cli", "eval", "--policy", str(tiny_policy),
+                        "--out", str(plain), *evaluate_args], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "K = 8 commands; the newest chunk only; completion judged at each query's end" in (
+        plain / "summary.md").read_text()
+    for bad in ("-1", "nan", "x"):
+        r = subprocess.run([sys.executable, "-m", "swim_flow.cli", "eval", "--policy", str(tiny_policy),
+                            "--out", str(tmp_path / "bad"), "--ensemble", bad], capture_output=True, text=True,
+                           timeout=60)
+        assert r.returncode == 2 and "--ensemble" in r.stderr and "number" in r.stderr, r.stderr

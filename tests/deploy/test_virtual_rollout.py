@@ -199,3 +199,45 @@ def test_a_rollout_that_goes_on_says_when_it_first_succeeded_and_whether_it_kept
                              max_steps=60, stop_on_success=False)
     assert let_go.steps_to_success == n and not let_go.success  # reached, then undone by the release
     assert not np.any(let_go.commands[n:])
+
+
+class ShiftingPolicy(RampPolicy):
+    """Each query's chunk differs from the one before (a constant offset per query), so blending shows."""
+
+    def predict(self, *args, **kwargs):
+        out = super().predict(*args, **kwargs)
+        out.commands = out.commands + 0.01 * (len(self.queries) % 3)
+        self.chunks.append(np.array(out.commands, np.float64))
+        return out
+
+    def __init__(self, side: int, peak: float):
+        super().__init__(side, peak)
+        self.chunks: list[np.ndarray] = []
+
+
+def test_temporal_ensemble_executes_the_weighted_mean_of_the_chunks_that_predict_each_step(env):
+    spec = next(s for s in sample_conditions(Task.PACKING, "test", n=6) if s.direction.value == "left")
+    policy = ShiftingPolicy(side=0, peak=0.12)
+    res = virtual_rollout(policy, spec, env, execute_steps=2, max_steps=12, stop_on_success=False, ensemble=0.3)
+    assert res.queries == 6 and len(policy.chunks) == 6
+    for step, executed in enumerate(res.commands):
+        rows = [c[step - 2 * q] for q, c in enumerate(policy.chunks) if 0 <= step - 2 * q < len(c)]
+        w = np.exp(-0.3 * np.arange(len(rows)))
+        want = np.clip((w[:, None] * np.stack(rows)).sum(0) / w.sum(), env.command_low, env.command_high)
+        np.testing.assert_allclose(executed, want, rtol=1e-6, atol=1e-7)
+    plain = virtual_rollout(ShiftingPolicy(side=0, peak=0.12), spec, env, execute_steps=2, max_steps=12,
+                            stop_on_success=False)
+    assert not np.allclose(plain.commands, res.commands)  # without it, the newest chunk alone
+
+
+def test_judge_every_stops_where_the_papers_chunk_ends_would_whatever_k(env):
+    spec = next(s for s in sample_conditions(Task.PACKING, "test", n=6) if s.direction.value == "left")
+    by_chunk = virtual_rollout(RampPolicy(side=0, peak=0.12), spec, env, execute_steps=8, max_steps=100)
+    every_step = virtual_rollout(RampPolicy(side=0, peak=0.12), spec, env, execute_steps=1, max_steps=100)
+    judged_8 = virtual_rollout(RampPolicy(side=0, peak=0.12), spec, env, execute_steps=1, max_steps=100,
+                               judge_every=8)
+    assert by_chunk.success and every_step.success and judged_8.success
+    assert judged_8.steps_to_success % 8 == 0 and len(judged_8.commands) == judged_8.steps_to_success
+    assert every_step.steps_to_success < judged_8.steps_to_success  # judged each step, it stops sooner
+    with pytest.raises(ValueError, match="judge_every"):
+        virtual_rollout(RampPolicy(0, 0.1), spec, env, judge_every=0)
