@@ -81,8 +81,8 @@ def virtual_rollout(
     ``ensemble``: the decay m of a temporal ensemble (``temporal_ensemble``): each executed command
     is the weighted mean of every chunk's prediction of its step, not the newest chunk's alone
     (None: off, the paper's). ``judge_every``: the virtual world judges completion every that many
-    steps instead of at each query's end (the same for K = 8 and 8; it keeps runs that query at
-    another K judged as often as the paper's).
+    steps instead of at each query's end (None; 8 at K = 8 is the same): runs that query at another
+    K are then judged where the paper's K = 8 would be.
     """
     if execute_steps < 1:
         raise ValueError(f"execute_steps must be >= 1, got {execute_steps}")
