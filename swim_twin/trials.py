@@ -75,6 +75,14 @@ class TrialResult:
         return self.__dict__.copy()
 
 
+def _sets_comment(sets: list[str]) -> str:
+    """The overrides a trial ran with, at the head of its dataflow file (they go to `swim-flow run`
+    as --set, so the file alone would not say them): a replay needs the same."""
+    if not sets:
+        return ""
+    return "# swim-flow trials ran this file with: " + " ".join(f"--set {s}" for s in sets) + "\n"
+
+
 def deployment_name(flow: dict) -> str:
     kinds = {n.get("node") for n in flow.get("nodes", [])}
     return "swim" if "virtual_world" in kinds else "direct"
@@ -197,7 +205,7 @@ def run_trials(cfg: TrialsConfig, progress: bool = True) -> list[TrialResult]:
         raise TrialsError(f"--n {cfg.n} from --start {cfg.start}: the {cfg.split} split has {total} {cfg.task} conditions")
     from swim_flow.dataflow import load as load_dataflow
 
-    load_dataflow(cfg.dataflow)  # refuses a bad dataflow with every problem named
+    load_dataflow(cfg.dataflow, cfg.extra_sets)  # refuses a bad dataflow or --set with every problem named
     _physical_priority()
     flow = safe_yaml.load(cfg.dataflow)
     out = Path(cfg.out)
@@ -222,7 +230,7 @@ def run_trials(cfg: TrialsConfig, progress: bool = True) -> list[TrialResult]:
                 time.sleep(0.3)  # the person steps back; the camera shows the laid-out scene
                 tflow = trial_flow(flow, spec, urls, cfg.extra_latency_ms)
                 fpath = out / f"trial-{i:02d}.yaml"
-                fpath.write_text(yaml.safe_dump(tflow, sort_keys=False))
+                fpath.write_text(_sets_comment(cfg.extra_sets) + yaml.safe_dump(tflow, sort_keys=False))
                 rrd = out / f"trial-{i:02d}.rrd"
                 run_id = f"{deployment_name(flow)}-{cfg.task}-{i:02d}-{time.strftime('%H%M%S')}"
                 cmd = [str(swim_flow_cli), "run", str(fpath), "--record", str(rrd), "--run-id", run_id, "--quiet",
