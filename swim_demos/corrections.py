@@ -40,7 +40,8 @@ from typing import Any
 import numpy as np
 
 from swim_demos import format as fmt
-from swim_demos.writer import ConditionWriter, completed_conditions, lock_dataset, rebuild_index, remove_partial
+from swim_demos.writer import ConditionWriter, completed_conditions, rebuild_index, remove_partial
+from swim_flow.folder_lock import lock_folder
 
 #: A correction condition's id is ``<source id><SUFFIX><policy sha1[:8]>`` (dots and dashes
 #: survive ``condition_dirname``; the policy part keeps a second round on a corrected source apart).
@@ -326,7 +327,7 @@ def correct(cfg: CorrectConfig) -> dict[str, Any]:
     experts = fmt.dataset_experts(src_manifest)
     if experts:
         identity["experts"] = experts
-    with lock_dataset(out, "correction run"):
+    with lock_folder(out, "correction run"):
         manifest = _open_manifest(cfg, identity)
         removed = remove_partial(out)
         if removed:

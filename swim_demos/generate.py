@@ -38,8 +38,9 @@ import numpy as np
 from swim_demos import format as fmt
 from swim_demos.provenance import differences, software_versions
 from swim_demos.writer import (
-    ConditionWriter, completed_conditions, create_manifest, lock_dataset, rebuild_index, remove_partial,
+    ConditionWriter, completed_conditions, create_manifest, rebuild_index, remove_partial,
 )
+from swim_flow.folder_lock import lock_folder
 
 TASKS = ("packing", "reaching", "grasping")
 
@@ -318,7 +319,7 @@ def generate(cfg: GenerateConfig) -> dict[str, Any]:
     for task in cfg.tasks:  # fail before any work if a task has no expert (ExpertUnavailable)
         get_expert(task, cfg.expert_of(task))
     root = Path(cfg.out)
-    lock = lock_dataset(root)
+    lock = lock_folder(root, "generation")
     try:
         return _generate_locked(cfg, root)
     finally:

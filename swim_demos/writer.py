@@ -20,7 +20,6 @@ from typing import Any
 import numpy as np
 
 from swim_demos import format as fmt
-from swim_flow.folder_lock import lock_folder
 
 
 @dataclass
@@ -191,9 +190,3 @@ def create_manifest(root: str | Path, identity: dict[str, Any]) -> dict[str, Any
                 "generation": {"identity": identity}}
     fmt.write_json_atomic(root / fmt.MANIFEST, manifest)
     return manifest
-
-
-def lock_dataset(root: Path, job: str = "generation") -> Any:
-    """An exclusive lock on DIR/.lock (DIR created if missing): two generations into one folder would
-    clobber each other."""
-    return lock_folder(root, job)

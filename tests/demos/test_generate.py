@@ -296,11 +296,9 @@ def test_unsolved_slot_is_filled_by_a_redraw_and_resume_keeps_it(tmp_path: Path)
 
 
 def test_second_generation_into_same_folder_is_refused(tmp_path: Path) -> None:
-    from swim_demos.writer import lock_dataset
+    from swim_flow.folder_lock import FolderBusyError, lock_folder
 
-    from swim_flow.folder_lock import FolderBusyError
-
-    held = lock_dataset(tmp_path)
+    held = lock_folder(tmp_path, "generation")
     try:
         with pytest.raises(FolderBusyError, match=r"another generation \(pid \d+\) is writing"):
             generate(GenerateConfig(out=str(tmp_path), tasks=("packing",), conditions=1, progress=False))
