@@ -31,9 +31,10 @@ def register(subparsers: Any) -> None:
                         "whose condition the expert cannot solve is redrawn (same split, same "
                         "shape/direction); 1 = never redraw; a resume with a larger value "
                         "retries the failed slots (default 24)")
-    g.add_argument("--confusers", type=float, default=0.0, metavar="P",
+    g.add_argument("--confusers", action="append", type=_confuser_choice, default=[], metavar="[TASK=]P",
                    help="share of reaching/grasping training layouts whose first distractor has the "
-                        "target's colour and another shape (default 0: the paper's sampler)")
+                        "target's colour and another shape: P for both tasks, TASK=P for one "
+                        "(repeatable, the last for a task wins; default 0: the paper's sampler)")
     g.add_argument("--expert", action="append", type=_expert_choice, default=[], metavar="TASK=NAME",
                    help="another expert for a task (repeatable): grasping=canonical gives consistent "
                         "grasps (no swing, near one profile, the four most alike: the shipped "
@@ -99,7 +100,7 @@ def _generate(args: argparse.Namespace) -> int:
 
     cfg = GenerateConfig(out=args.out, tasks=tuple(args.task or TASKS), conditions=args.conditions,
                          workers=args.workers, seed=args.seed, n_per_condition=args.per_condition,
-                         max_draws=args.max_draws, confusers=args.confusers,
+                         max_draws=args.max_draws, confusers=_confuser_shares(args.confusers),
                          experts=dict(args.expert), progress=not args.no_progress)
     try:
         run = generate(cfg)
@@ -121,6 +122,30 @@ def _scenes(args: argparse.Namespace) -> int:
     per = ", ".join(f"{t} {k}" for t, k in man["per_task"].items())
     print(f"{args.out}: {man['count']} grounding scenes ({per}), fingerprint {man['fingerprint']}")
     return 0
+
+
+def _confuser_choice(text: str) -> tuple[str | None, float]:
+    """``P`` or ``TASK=P`` for ``--confusers`` (None = both tasks; shares are checked with the rest)."""
+    task, sep, share = text.rpartition("=")
+    try:
+        value = float(share)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected P or TASK=P with P a number (e.g. reaching=1), got {text!r}")
+    if sep and not task.strip():
+        raise argparse.ArgumentTypeError(f"expected TASK=P (e.g. reaching=1), got {text!r}")
+    return (task.strip() if sep else None), value
+
+
+def _confuser_shares(choices: list[tuple[str | None, float]]) -> float | dict[str, float]:
+    """The ``--confusers`` given, in order: a number when every one names both tasks, else per task."""
+    from swim_demos.generate import CONFUSER_TASKS
+
+    if all(task is None for task, _ in choices):
+        return choices[-1][1] if choices else 0.0
+    shares: dict[str, float] = {}
+    for task, share in choices:
+        shares.update({t: share for t in CONFUSER_TASKS} if task is None else {task: share})
+    return shares
 
 
 def _expert_choice(text: str) -> tuple[str, str]:

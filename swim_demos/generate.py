@@ -43,6 +43,8 @@ from swim_demos.writer import (
 from swim_flow.folder_lock import lock_folder
 
 TASKS = ("packing", "reaching", "grasping")
+#: The tasks whose layouts have distractors, so a confuser share can apply to them.
+CONFUSER_TASKS = ("reaching", "grasping")
 
 
 @dataclass
@@ -60,8 +62,9 @@ class GenerateConfig:
     #: Conditions tried per slot (the slot's own + redraws) before it is recorded as failed.
     max_draws: int = 24
     #: Share of reaching/grasping training layouts given a distractor of the target's colour and
-    #: another shape (``spirob.sampling.get_condition``); 0 = the paper's sampler.
-    confusers: float = 0.0
+    #: another shape (``spirob.sampling.get_condition``); 0 = the paper's sampler. A number applies
+    #: to both tasks, a mapping ``{task: share}`` to each task on its own (absent tasks: 0).
+    confusers: float | dict[str, float] = 0.0
     #: task -> expert variant (``experts.base.expert_variants``); absent = the task's default.
     experts: dict[str, str] = field(default_factory=dict)
     progress: bool = True
@@ -84,7 +87,17 @@ class GenerateConfig:
             raise ValueError(f"split: must be 'train' or 'test', got {self.split!r}")
         from spirob.sampling import check_confusers  # the sampler's own check, one place
 
-        check_confusers(self.confusers, self.split)
+        if isinstance(self.confusers, dict):
+            for task, share in self.confusers.items():
+                if task not in CONFUSER_TASKS:
+                    raise ValueError(f"confusers: only {' and '.join(CONFUSER_TASKS)} layouts have distractors, "
+                                     f"got task {task!r}")
+                try:
+                    check_confusers(share, self.split)
+                except ValueError as exc:
+                    raise ValueError(str(exc).replace("confusers:", f"confusers.{task}:", 1)) from None
+        else:
+            check_confusers(self.confusers, self.split)
         from swim_demos.experts.base import expert_variants
 
         for task, name in self.experts.items():
@@ -98,14 +111,24 @@ class GenerateConfig:
     def expert_of(self, task: str) -> str:
         return self.experts.get(task, "default")
 
+    def confusers_of(self, task: str) -> float:
+        """The confuser share of one task's layouts."""
+        if isinstance(self.confusers, dict):
+            return float(self.confusers.get(task, 0.0))
+        return float(self.confusers) if task in CONFUSER_TASKS else 0.0
+
     def identity(self) -> dict[str, Any]:
         """The settings that must match for a resume to be valid. ``max_draws`` is not one of
         them: draws are deterministic, so a slot filled at draw k is the same under any larger
         cap, and a resume with a larger cap retries just the slots that failed."""
         ident = {"seed": self.seed, "n_per_condition": self.n_per_condition, "split": self.split,
                  "sampler_seed": self.sampler_seed}
-        if self.confusers:  # absent at 0, so datasets made before the option still resume
-            ident["confusers"] = self.confusers
+        shares = {t: self.confusers_of(t) for t in CONFUSER_TASKS}
+        if len(set(shares.values())) == 1:  # one share for both: a number, as before per-task shares
+            if shares["grasping"]:  # absent at 0, so datasets made before the option still resume
+                ident["confusers"] = shares["grasping"]
+        else:
+            ident["confusers"] = {t: p for t, p in shares.items() if p}
         chosen = {t: n for t, n in sorted(self.experts.items()) if n != "default"}
         if chosen:  # likewise absent with the default experts
             ident["experts"] = chosen
@@ -284,12 +307,12 @@ def plan_jobs(cfg: GenerateConfig) -> list[Job]:
     jobs: list[Job] = []
     for task in cfg.tasks:
         specs = sample_conditions(task, cfg.split, n=cfg.conditions, seed=cfg.sampler_seed,
-                                  confusers=cfg.confusers)
+                                  confusers=cfg.confusers_of(task))
         n_draws = cfg.max_draws if cfg.split == "train" else 1
         for i, spec in enumerate(specs):
             jobs.append(Job(task, len(jobs), spec.to_dict(), cfg.seed, cfg.n_per_condition, cfg.out,
                             index=i, split=cfg.split, sampler_seed=cfg.sampler_seed, max_draws=n_draws,
-                            confusers=cfg.confusers, expert=cfg.expert_of(task)))
+                            confusers=cfg.confusers_of(task), expert=cfg.expert_of(task)))
     return jobs
 
 

@@ -329,3 +329,38 @@ def test_confuser_generation_plans_the_confuser_layouts_and_keeps_old_manifests_
     proc = subprocess.run([sys.executable, "-m", "swim_flow.cli", "demos", "generate", "--out", str(tmp_path / "x"),
                            "--confusers", "-1"], capture_output=True, text=True)
     assert proc.returncode == 2 and "confusers: must be a number in [0, 1], got -1.0" in proc.stderr
+
+
+def test_confusers_per_task_change_only_that_tasks_layouts(tmp_path: Path) -> None:
+    """``--confusers reaching=1`` gives reaching layouts their same-colour distractor and leaves
+    grasping's the paper's (so a grasping search is the very one of a plain dataset); one share for
+    both tasks keeps the number identity of datasets made before per-task shares."""
+    from spirob.sampling import get_condition
+    from spirob.scene import SceneSpec
+    from swim_demos.cli import _confuser_choice, _confuser_shares
+    from swim_demos.generate import plan_jobs
+
+    tasks = ("reaching", "grasping")
+    plain = GenerateConfig(out=str(tmp_path), tasks=tasks, conditions=4, progress=False)
+    per_task = GenerateConfig(out=str(tmp_path), tasks=tasks, conditions=4, confusers={"reaching": 1.0},
+                              progress=False).validate()
+    assert per_task.identity()["confusers"] == {"reaching": 1.0}
+    jobs, plain_jobs = plan_jobs(per_task), plan_jobs(plain)
+    reach = [SceneSpec.from_dict(j.spec) for j in jobs if j.task == "reaching"]
+    assert reach == [get_condition("reaching", "train", i, confusers=1.0) for i in range(4)]
+    assert reach != [SceneSpec.from_dict(j.spec) for j in plain_jobs if j.task == "reaching"]
+    assert [j.spec for j in jobs if j.task == "grasping"] == [j.spec for j in plain_jobs if j.task == "grasping"]
+    assert {j.confusers for j in jobs if j.task == "grasping"} == {0.0}
+    both = GenerateConfig(out=str(tmp_path), confusers={"reaching": 0.5, "grasping": 0.5})
+    assert both.identity()["confusers"] == 0.5 == GenerateConfig(out=str(tmp_path), confusers=0.5).identity()["confusers"]
+
+    assert _confuser_shares([_confuser_choice("0.5"), _confuser_choice("grasping=0")]) == {"reaching": 0.5,
+                                                                                            "grasping": 0.0}
+    assert _confuser_shares([_confuser_choice("0.25")]) == 0.25 and _confuser_shares([]) == 0.0
+    with pytest.raises(ValueError, match="confusers: only reaching and grasping layouts have distractors, got task 'packing'"):
+        GenerateConfig(out=str(tmp_path), confusers={"packing": 1.0}).validate()
+    with pytest.raises(ValueError, match=r"confusers.reaching: must be a number in \[0, 1\], got 3"):
+        GenerateConfig(out=str(tmp_path), confusers={"reaching": 3}).validate()
+    proc = subprocess.run([sys.executable, "-m", "swim_flow.cli", "demos", "generate", "--out", str(tmp_path / "x"),
+                           "--confusers", "reaching=lots"], capture_output=True, text=True)
+    assert proc.returncode == 2 and "expected P or TASK=P with P a number" in proc.stderr
