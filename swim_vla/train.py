@@ -229,16 +229,22 @@ def train(cfg: SwimVLAConfig, out_dir: str | Path, dataset: Any = None, data_dir
 
     The main process holds ``out_dir``'s lock for the whole run: a second training into the same
     folder is refused (FolderBusyError) instead of restarting its metrics and checkpoints."""
+    if dataset is None:  # opened (and so checked) first: a refused dataset leaves no output folder
+        if data_dir is None:
+            raise ValueError("train() needs dataset= or data_dir=")
+        from swim_demos.dataset import DemoDataset
+
+        dataset = DemoDataset(data_dir)
     rank, world, local_rank = _dist_setup()
     lock = lock_folder(out_dir, "training") if rank == 0 else None
     try:
-        return _train(cfg, Path(out_dir), dataset, data_dir, steps, resume, device, progress, rank, world, local_rank)
+        return _train(cfg, Path(out_dir), dataset, steps, resume, device, progress, rank, world, local_rank)
     finally:
         if lock is not None:
             lock.close()
 
 
-def _train(cfg: SwimVLAConfig, out_dir: Path, dataset: Any, data_dir: Optional[str | Path], steps: Optional[int],
+def _train(cfg: SwimVLAConfig, out_dir: Path, dataset: Any, steps: Optional[int],
            resume: bool, device: Optional[str], progress: bool, rank: int, world: int, local_rank: int
            ) -> dict[str, Any]:
     total = int(steps or cfg.train.steps)
@@ -247,12 +253,6 @@ def _train(cfg: SwimVLAConfig, out_dir: Path, dataset: Any, data_dir: Optional[s
     dev = torch.device(device)
     if dev.type == "cuda":
         torch.cuda.set_device(dev)
-    if dataset is None:
-        if data_dir is None:
-            raise ValueError("train() needs dataset= or data_dir=")
-        from swim_demos.dataset import DemoDataset
-
-        dataset = DemoDataset(data_dir)
     if cfg.train.augment.mirror:
         if not hasattr(dataset, "episodes"):
             raise ConfigError("train.augment.mirror needs a demonstration dataset with scene specs "

@@ -69,3 +69,16 @@ def test_checkpoint_json_and_weights_errors_name_the_file(tmp_path):
     (d / "config.json").write_bytes(b"\x00\x01")
     with pytest.raises(CheckpointError, match=rf"^{d / 'config.json'}:1: invalid JSON"):
         read_checkpoint(d)
+
+
+def test_train_refuses_a_folder_that_is_no_dataset_before_making_its_output(tmp_path, capsys):
+    """A refused dataset leaves nothing behind: the output folder (and its lock) is made only after
+    the dataset opened."""
+    f = tmp_path / "policy.yaml"
+    SwimVLAConfig(name="swim_vla").save_yaml(f)
+    (tmp_path / "empty").mkdir()
+    out = tmp_path / "o"
+    assert cli.main(["train", "--config", str(f), "--data", str(tmp_path / "empty"), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("swim-flow train: error: ") and str(tmp_path / "empty") in err, err
+    assert not out.exists()
