@@ -6,6 +6,9 @@
 # gives such a distractor to only 18 of the 32 reaching layouts; confusers in every layout of both
 # tasks (eighth recipe, docs/policy.md "A third lever") lifted reaching on one draw and cost grasps
 # on all three, so here only reaching's layouts change.
+# Measured (62.8 min, 2 threads): packing 50/50, reaching 129/150, grasping 169/300 (fp32, draws 0-2)
+# against 50, 133, 182; held-out phrasings 42 / 49 (45 / 60). Not adopted (docs/policy.md, "A
+# seventeenth lever").
 name: swim_vla_canonical_reach_confusers
 horizon: 15
 action_dim: 2
