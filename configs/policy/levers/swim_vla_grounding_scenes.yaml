@@ -6,6 +6,9 @@
 # reaching misses put the target on a same-colour distractor on the other side, and confuser layouts
 # in the demonstrations did not move one of the locator's picks (docs/policy.md, "A seventeenth
 # lever"); in these scenes only the shape word tells the two objects apart.
+# Measured (91.7 min, 14.5 samples/s, 2 threads): packing 50/50, reaching 135/150, grasping 186/300
+# (fp32, draws 0-2; 311/500 over five) against 50, 133, 182 (306/500); same-colour-opposite reaches
+# 38/48 (38/48); held-out phrasings 45 / 63 (45 / 60). Not adopted (docs/policy.md, "An eighteenth lever").
 name: swim_vla_grounding_scenes
 horizon: 15
 action_dim: 2
