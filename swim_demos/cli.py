@@ -40,7 +40,9 @@ def register(subparsers: Any) -> None:
                         "grasps (no swing, near one profile, the four most alike: the shipped "
                         "checkpoint's data), grasping=feedback the closed-loop wrap controller "
                         "(swim_demos/experts/wrap_feedback.py), grasping=robust the canonical grasps that "
-                        "survive most perturbed replays; default: each task's own expert")
+                        "survive most perturbed replays, grasping=refined the canonical grasps and, where "
+                        "they find none, grasps refined from their best in command space; default: each "
+                        "task's own expert")
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
     g.set_defaults(func=_generate)
 

@@ -213,7 +213,8 @@ _FACTORIES: dict[str, Callable[[], Expert]] = {}
 _VARIANTS: dict[str, dict[str, str]] = {
     Task.GRASPING.value: {"feedback": "swim_demos.experts.wrap_feedback:FeedbackGraspingExpert",
                           "canonical": "swim_demos.experts.grasping:CanonicalGraspingExpert",
-                          "robust": "swim_demos.experts.grasping:RobustGraspingExpert"},
+                          "robust": "swim_demos.experts.grasping:RobustGraspingExpert",
+                          "refined": "swim_demos.experts.grasping:RefinedGraspingExpert"},
 }
 
 

@@ -228,3 +228,19 @@ class RobustGraspingExpert(CanonicalGraspingExpert):
 
     def __init__(self, config: SearchConfig = ROBUST_GRASP_SEARCH):
         super().__init__(config)
+
+
+#: The refined variant's search: the canonical one, then command-space refinement of the best
+#: sequences once half the budget found no grasp (``SearchConfig.refine_after``).
+REFINED_GRASP_SEARCH = replace(GRASP_SEARCH, selection="compact", refine_after=60)
+
+
+class RefinedGraspingExpert(CanonicalGraspingExpert):
+    """Canonical grasps, and where the canonical profiles find none in half the budget, grasps
+    refined from the best of them in command space (``--expert grasping=refined``). Why: the
+    profile family's round loop stalls on most box faces, yet smooth perturbations of those
+    sequences grasp them (docs/tasks.md), so a condition is demonstrated instead of redrawn."""
+
+    def __init__(self, config: SearchConfig = REFINED_GRASP_SEARCH):
+        super().__init__(config)
+

@@ -26,6 +26,13 @@ and AR(1) noise per step, held ``robust_extend`` steps longer), and chooses the 
 that grasp in most of those replays, as alike as the threshold allows among equally robust ones.
 The replays are judged like any candidate but do not count against ``max_rollouts``.
 
+Command-space refinement (``SearchConfig.refine_after``): a profile family is a small set of shapes
+of torque over time; where none of them grasps (most box poses: the round loop stalls on a face),
+a sequence a little off the family often does. Once ``refine_after`` rollouts found no success,
+the search perturbs the best-scoring sequences so far with smooth noise (a few knots per drive,
+interpolated) and keeps the best as parents: an elitist search over the commands themselves.
+Measured on the 13 test boxes the canonical search misses: see docs/tasks.md.
+
 Continuing from a state (``run_search(..., prefix=)``): every candidate starts with the same
 ``prefix`` of commands (what a policy executed, say) and goes on with a profile whose first
 ``CONTINUATION_BLEND`` steps are blended from the prefix's last command, so the expert plans from
@@ -104,6 +111,15 @@ class SearchConfig:
     robust_rho: float = 0.8
     robust_gain: float = 0.05
     robust_extend: int = 10
+    #: Command-space refinement (module doc): once this many rollouts found no success, new
+    #: candidates are the best-scoring sequences so far plus smooth noise (``knot_noise``: ``refine_std``
+    #: N m at ``refine_knots`` knots over ``refine_length`` steps, parents the ``refine_parents``
+    #: best), and a refined success's local variants are its own smaller perturbations. None = off.
+    refine_after: int | None = None
+    refine_std: float = 0.03
+    refine_knots: int = 10
+    refine_length: int = 80
+    refine_parents: int = 4
 
     def validate(self) -> "SearchConfig":
         for name in ("batch", "max_rollouts", "hold"):
@@ -121,6 +137,13 @@ class SearchConfig:
             raise ValueError(f"SearchConfig.robust_pool: must be >= 1, got {self.robust_pool}")
         if self.robust_noise < 0 or self.robust_gain < 0 or not 0 <= self.robust_rho < 1:
             raise ValueError("SearchConfig.robust_noise / robust_gain: must be >= 0, robust_rho in [0, 1)")
+        if self.refine_after is not None and not 0 <= self.refine_after < self.max_rollouts:
+            raise ValueError(f"SearchConfig.refine_after: must be in [0, max_rollouts), got {self.refine_after}")
+        if self.refine_std <= 0 or self.refine_knots < 2 or self.refine_parents < 1:
+            raise ValueError("SearchConfig.refine_std: must be > 0, refine_knots >= 2, refine_parents >= 1")
+        if not self.hold < self.refine_length <= MAX_STEPS - self.hold:
+            raise ValueError(f"SearchConfig.refine_length: must be in ({self.hold}, {MAX_STEPS - self.hold}], "
+                             f"got {self.refine_length}")
         if self.selection not in SELECTIONS:
             raise ValueError(f"SearchConfig.selection: must be one of {', '.join(SELECTIONS)}, got {self.selection!r}")
         return self
@@ -171,6 +194,25 @@ class Candidate:
     accepted: np.ndarray | None = None  # the verified sequence (prefix + hold) if successful
     origin: str = "sample"
     best_step: int = -1  # step of the best score seen (where a branch continues)
+
+
+def knot_noise(seq: np.ndarray, rng: np.random.Generator, std: float, knots: int, length: int
+               ) -> np.ndarray:
+    """``seq`` held at its last command (or cut) to ``length`` steps, plus a smooth perturbation:
+    independent N(0, ``std``) offsets per drive at ``knots`` evenly spaced steps, interpolated
+    linearly in between (unclipped: the search clips every candidate to the drive range)."""
+    seq = np.asarray(seq, np.float64).reshape(-1, 2)
+    if len(seq) < length:
+        seq = np.concatenate([seq, np.repeat(seq[-1:], length - len(seq), axis=0)])
+    seq = seq[:length]
+    at = np.linspace(0, length - 1, knots)
+    offsets = rng.normal(0.0, std, (knots, 2))
+    steps = np.arange(length)
+    return seq + np.stack([np.interp(steps, at, offsets[:, c]) for c in range(2)], axis=1)
+
+
+def _refined(cfg: SearchConfig, parent: np.ndarray, rng: np.random.Generator, std: float) -> Candidate:
+    return Candidate(None, knot_noise(parent, rng, std, cfg.refine_knots, cfg.refine_length), origin="refine")
 
 
 def _lift(seq: np.ndarray, delta: float, tmax: float, clip: bool = False) -> np.ndarray | None:
@@ -276,9 +318,18 @@ def run_search(spec: Any, family: ProfileFamily, rng: np.random.Generator, n: in
                 batch.append(Candidate(x, family.build(x)))
             while len(batch) < cfg.batch:
                 src = pool[int(rng.integers(len(pool)))]
+                if src.origin == "refine":  # no profile parameters: perturb its commands, less
+                    batch.append(_refined(cfg, src.commands, rng, cfg.refine_std / 2))
+                    continue
                 base = src.x if src.x is not None else mean
                 x = np.clip(base + rng.normal(0, cfg.local_std, family.dim), 0, 1)
                 batch.append(Candidate(x, family.build(x), origin="local"))
+        elif cfg.refine_after is not None and stats.rollouts >= cfg.refine_after:
+            # the profiles found nothing: refine the best-scoring sequences in command space
+            parents = sorted(history, key=lambda c: -c.score)[: cfg.refine_parents]
+            for _ in range(cfg.batch):
+                parent = parents[int(rng.integers(len(parents)))]
+                batch.append(_refined(cfg, parent.commands, rng, cfg.refine_std))
         else:
             for _ in range(cfg.batch):
                 x = np.clip(mean + std * rng.standard_normal(family.dim), 0, 1) if history \
@@ -327,7 +378,8 @@ def run_search(spec: Any, family: ProfileFamily, rng: np.random.Generator, n: in
     stats.seconds = time.perf_counter() - t0
     stats.extra.update({"best_score": float(best_score), "successes": len(pool),
                    "from_cocontraction": sum(c.origin == "cocontraction" for c in pool),
-                   "from_branch": sum(c.origin == "branch" for c in pool), "branched": n_sources})
+                   "from_branch": sum(c.origin == "branch" for c in pool), "branched": n_sources,
+                   "from_refine": sum(c.origin == "refine" for c in pool)})
     if chosen is None:
         raise ExpertPlanError(
             f"{spec.condition_id}: {label} found {len(pool)} successful sequences in {stats.rollouts} "
