@@ -40,9 +40,17 @@ def expert_test_success(task: str, n: int | None, seed: int = 0, workers: int = 
     else:
         results = [_test_one(j) for j in jobs]
     ok = sum(r["success"] for r in results)
+    per_target: dict[str, list[int]] = {}  # target shape -> [successes, conditions]
+    for spec, r in zip(specs, results):
+        if spec.target is not None:
+            cell = per_target.setdefault(spec.target.shape.value, [0, 0])
+            cell[0] += int(r["success"])
+            cell[1] += 1
     return {"task": task, "expert": expert, "available": True, "n": len(results), "successes": ok,
             "success_rate": ok / len(results) if results else None,
-            "seconds": time.perf_counter() - t0, "failures": [r for r in results if not r["success"]][:10]}
+            "seconds": time.perf_counter() - t0, "per_target_shape": per_target,
+            "failed_ids": [r["condition_id"] for r in results if not r["success"]],
+            "failures": [r for r in results if not r["success"]][:10]}
 
 
 def _test_one(job: tuple[str, dict[str, Any], int, str]) -> dict[str, Any]:
