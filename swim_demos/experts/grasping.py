@@ -230,9 +230,11 @@ class RobustGraspingExpert(CanonicalGraspingExpert):
         super().__init__(config)
 
 
-#: The refined variant's search: the canonical one, then command-space refinement of the best
-#: sequences once half the budget found no grasp (``SearchConfig.refine_after``).
-REFINED_GRASP_SEARCH = replace(GRASP_SEARCH, selection="compact", refine_after=60)
+#: The refined variant's search: the canonical one (its first 60 rollouts), then command-space
+#: refinement of the best sequences where those found no grasp (``SearchConfig.refine_after``), up to
+#: 240 rollouts in all: a refined grasp is found late, and a dataset needs four distinct ones (with 120,
+#: none of 10 redrawn training boxes got four; with 240, 3 of the first 5 did).
+REFINED_GRASP_SEARCH = replace(GRASP_SEARCH, selection="compact", refine_after=60, max_rollouts=240)
 
 
 class RefinedGraspingExpert(CanonicalGraspingExpert):
