@@ -196,11 +196,12 @@ class Candidate:
     best_step: int = -1  # step of the best score seen (where a branch continues)
 
 
-def knot_noise(seq: np.ndarray, rng: np.random.Generator, std: float, knots: int, length: int
-               ) -> np.ndarray:
+def knot_noise(seq: np.ndarray, rng: np.random.Generator, std: float, knots: int, length: int,
+               keep: int = 0) -> np.ndarray:
     """``seq`` held at its last command (or cut) to ``length`` steps, plus a smooth perturbation:
     independent N(0, ``std``) offsets per drive at ``knots`` evenly spaced steps, interpolated
-    linearly in between (unclipped: the search clips every candidate to the drive range)."""
+    linearly in between (unclipped: the search clips every candidate to the drive range). The first
+    ``keep`` steps (a fixed prefix: what a policy already executed) stay as they are."""
     seq = np.asarray(seq, np.float64).reshape(-1, 2)
     if len(seq) < length:
         seq = np.concatenate([seq, np.repeat(seq[-1:], length - len(seq), axis=0)])
@@ -208,11 +209,16 @@ def knot_noise(seq: np.ndarray, rng: np.random.Generator, std: float, knots: int
     at = np.linspace(0, length - 1, knots)
     offsets = rng.normal(0.0, std, (knots, 2))
     steps = np.arange(length)
-    return seq + np.stack([np.interp(steps, at, offsets[:, c]) for c in range(2)], axis=1)
+    noise = np.stack([np.interp(steps, at, offsets[:, c]) for c in range(2)], axis=1)
+    noise[:keep] = 0.0
+    return seq + noise
 
 
-def _refined(cfg: SearchConfig, parent: np.ndarray, rng: np.random.Generator, std: float) -> Candidate:
-    return Candidate(None, knot_noise(parent, rng, std, cfg.refine_knots, cfg.refine_length), origin="refine")
+def _refined(cfg: SearchConfig, parent: np.ndarray, rng: np.random.Generator, std: float, keep: int
+             ) -> Candidate:
+    length = max(cfg.refine_length, keep + cfg.hold + 1)  # a continuation plans on past its prefix
+    return Candidate(None, knot_noise(parent, rng, std, cfg.refine_knots, min(length, MAX_STEPS - cfg.hold), keep),
+                     origin="refine")
 
 
 def _lift(seq: np.ndarray, delta: float, tmax: float, clip: bool = False) -> np.ndarray | None:
@@ -319,7 +325,7 @@ def run_search(spec: Any, family: ProfileFamily, rng: np.random.Generator, n: in
             while len(batch) < cfg.batch:
                 src = pool[int(rng.integers(len(pool)))]
                 if src.origin == "refine":  # no profile parameters: perturb its commands, less
-                    batch.append(_refined(cfg, src.commands, rng, cfg.refine_std / 2))
+                    batch.append(_refined(cfg, src.commands, rng, cfg.refine_std / 2, start))
                     continue
                 base = src.x if src.x is not None else mean
                 x = np.clip(base + rng.normal(0, cfg.local_std, family.dim), 0, 1)
@@ -329,7 +335,7 @@ def run_search(spec: Any, family: ProfileFamily, rng: np.random.Generator, n: in
             parents = sorted(history, key=lambda c: -c.score)[: cfg.refine_parents]
             for _ in range(cfg.batch):
                 parent = parents[int(rng.integers(len(parents)))]
-                batch.append(_refined(cfg, parent.commands, rng, cfg.refine_std))
+                batch.append(_refined(cfg, parent.commands, rng, cfg.refine_std, start))
         else:
             for _ in range(cfg.batch):
                 x = np.clip(mean + std * rng.standard_normal(family.dim), 0, 1) if history \

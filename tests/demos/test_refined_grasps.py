@@ -30,6 +30,9 @@ def test_knot_noise_is_smooth_holds_the_last_command_and_is_reproducible() -> No
     inner = [t for t in range(1, 79) if all(abs(t - k) > 1 for k in knots)]
     np.testing.assert_allclose(np.diff(off, 2, axis=0)[[t - 1 for t in inner]], 0.0, atol=1e-12)
     assert knot_noise(seq, np.random.default_rng(1), 0.03, 5, 20).shape == (20, 2)  # cut, not padded
+    kept = knot_noise(seq, np.random.default_rng(1), 0.03, 5, 80, keep=12)  # a prefix stays as it was
+    np.testing.assert_array_equal(kept[:12], seq[:12])
+    np.testing.assert_array_equal(kept[12:], a[12:])
     offsets = np.stack([knot_noise(np.zeros((10, 2)), np.random.default_rng(s), 0.03, 10, 10)
                         for s in range(400)])
     assert abs(offsets.std() - 0.03) < 0.003  # the knots' std, at the knots
