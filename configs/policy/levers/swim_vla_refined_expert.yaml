@@ -3,8 +3,10 @@
 # profiles find none in their first 60 rollouts, grasps refined from their best sequences in command
 # space, so that a box pose the round loop cannot grasp is demonstrated instead of redrawn. Why: the
 # expert's test bound was 81/100 (boxes 12/25), below the paper's 88; refined, it is 91/100 (boxes 17/25,
-# stars 24/25; docs/tasks.md). Everything else as swim_vla.yaml. Not measured yet (the dataset was made
-# 2026-12-24; the training, 20,000 steps x batch 4 as the shipped recipe, is the next step).
+# stars 24/25; docs/tasks.md). Everything else as swim_vla.yaml.
+# Measured (50.2 min, 26.6 samples/s, 2 threads): packing 50/50, reaching 136/150, grasping 194/300 (fp32,
+# draws 0-2; 307/500 over five) against 50, 133, 182 (306/500); boxes 25/111 over five draws (26-28);
+# held-out phrasings 48 / 63 (45 / 60). Not adopted (docs/policy.md, "A nineteenth lever").
 name: swim_vla_refined_expert
 horizon: 15
 action_dim: 2
