@@ -238,11 +238,10 @@ REFINED_GRASP_SEARCH = replace(GRASP_SEARCH, selection="compact", refine_after=6
 
 
 class RefinedGraspingExpert(CanonicalGraspingExpert):
-    """Canonical grasps, and where the canonical profiles find none in half the budget, grasps
-    refined from the best of them in command space (``--expert grasping=refined``). Why: the
+    """Canonical grasps, and where the canonical profiles find none in their first 60 rollouts,
+    grasps refined from the best of them in command space (``--expert grasping=refined``). Why: the
     profile family's round loop stalls on most box faces, yet smooth perturbations of those
     sequences grasp them (docs/tasks.md), so a condition is demonstrated instead of redrawn."""
 
     def __init__(self, config: SearchConfig = REFINED_GRASP_SEARCH):
         super().__init__(config)
-

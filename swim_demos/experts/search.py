@@ -49,7 +49,7 @@ from typing import Any, Callable, Protocol
 import numpy as np
 
 from swim_demos.experts.base import (ExpertPlanError, MAX_STEPS, SearchStats, distance_matrix, greedy_select,
-                                    min_distance, select_compact, select_distinct)
+                                    min_distance, pad_to, select_compact, select_distinct)
 
 
 #: ``SearchConfig.selection``: how the ``n`` demonstrations are chosen among the successes.
@@ -202,10 +202,7 @@ def knot_noise(seq: np.ndarray, rng: np.random.Generator, std: float, knots: int
     independent N(0, ``std``) offsets per drive at ``knots`` evenly spaced steps, interpolated
     linearly in between (unclipped: the search clips every candidate to the drive range). The first
     ``keep`` steps (a fixed prefix: what a policy already executed) stay as they are."""
-    seq = np.asarray(seq, np.float64).reshape(-1, 2)
-    if len(seq) < length:
-        seq = np.concatenate([seq, np.repeat(seq[-1:], length - len(seq), axis=0)])
-    seq = seq[:length]
+    seq = pad_to(np.asarray(seq, np.float64).reshape(-1, 2), length)
     at = np.linspace(0, length - 1, knots)
     offsets = rng.normal(0.0, std, (knots, 2))
     steps = np.arange(length)
