@@ -25,12 +25,15 @@ def _script():
 
 
 def test_bound_counts_per_target_shape_and_names_the_misses() -> None:
-    r = expert_test_success("grasping", 3, workers=1, expert="canonical")
-    shapes = [s.target.shape.value for s in sample_conditions("grasping", "test", n=3)]
+    """The first 12 test conditions: the canonical expert misses box 0011 (docs/tasks.md)."""
+    r = expert_test_success("grasping", 12, workers=1, expert="canonical")
+    shapes = [s.target.shape.value for s in sample_conditions("grasping", "test", n=12)]
     assert {k: v[1] for k, v in r["per_target_shape"].items()} == {s: shapes.count(s) for s in set(shapes)}
     assert sum(v[0] for v in r["per_target_shape"].values()) == r["successes"]
+    assert "grasping-test-0011" in r["failed_ids"]
+    assert r["per_target_shape"]["rectangular_prism"][0] < r["per_target_shape"]["rectangular_prism"][1]
     assert len(r["failed_ids"]) == r["n"] - r["successes"]
-    assert r["expert"] == "canonical" and r["n"] == 3
+    assert r["expert"] == "canonical" and r["n"] == 12
 
 
 def test_script_prints_the_table_and_refuses_an_unknown_expert(capsys) -> None:
