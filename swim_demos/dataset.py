@@ -16,6 +16,9 @@ episode:
     action_mask  bool    (H,)           False where ``actions`` is padding
     target_uv    float32 (2,)           the named target's centre (top face) in normalised image
                                         coords of the nominal camera; NaN when the task names none
+    target_mark  float32 (2,)           the target's corner nearest the robot's base (top
+                                        face, same coords): where it points, i.e. its yaw up to its
+                                        symmetry; NaN for a cylinder (no corner) or no target
     task         str
 
 Numeric arrays of all episodes are loaded once at construction (a few MB for the full dataset);
@@ -76,13 +79,29 @@ def _before_start(path: Path, lineno: int, e: dict[str, Any], first_tendons: np.
     return out[0], out[1]
 
 
-def _target_uvs(episodes: list[dict[str, Any]]) -> np.ndarray:
-    """Per episode, where its named target sits in the nominal camera's image (NaN if the task names
-    none, or the episode carries no scene spec)."""
+def target_mark_xy(spec: Any) -> np.ndarray | None:
+    """The named target's footprint vertex nearest the robot's base, table (x, y); None for a
+    cylinder or no target. With the centre it fixes the target's yaw up to the shape's symmetry (a
+    box's 180 deg, a star's 72, a hexagon's 60): the pose a wrap depends on and the centre lacks."""
+    from spirob.scene import Shape
+
+    tgt = spec.target
+    if tgt is None or Shape(tgt.shape) is Shape.CYLINDER:
+        return None
+    pts = tgt.footprint()  # a star's notches lie at 0.45 of its radius: from the base, a tip is always nearer
+    base = np.array([spec.robot.base_x, spec.robot.base_y])
+    return pts[np.argmin(np.hypot(*(pts - base).T))]
+
+
+def _target_points(episodes: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray]:
+    """Per episode, where its named target's centre and its mark (``target_mark_xy``) sit in the
+    nominal camera's image; NaN where the task names none, the target has no mark, or the episode
+    carries no scene spec."""
     from spirob.env import SpiRobEnv
     from spirob.scene import SceneSpec
 
-    out = np.full((len(episodes), 2), np.nan, dtype=np.float32)
+    uvs = np.full((len(episodes), 2), np.nan, dtype=np.float32)
+    marks = np.full((len(episodes), 2), np.nan, dtype=np.float32)
     env = None
     for i, e in enumerate(episodes):
         if "spec" not in e:
@@ -94,10 +113,13 @@ def _target_uvs(episodes: list[dict[str, Any]]) -> np.ndarray:
         if env is None:  # one camera for all: the projection does not depend on the objects
             env = SpiRobEnv(render=False)
             env.reset(spec)
-        out[i] = env.project(np.array([[tgt.x, tgt.y]]), z=tgt.height)[0]
+        uvs[i] = env.project(np.array([[tgt.x, tgt.y]]), z=tgt.height)[0]
+        mark = target_mark_xy(spec)
+        if mark is not None:
+            marks[i] = env.project(mark[None], z=tgt.height)[0]
     if env is not None:
         env.close()
-    return out
+    return uvs, marks
 
 
 class DemoDataset:
@@ -146,7 +168,7 @@ class DemoDataset:
                 raise fmt.DatasetFormatError(frames / missing[0], "frame file is missing (truncated episode)")
             starts.append(starts[-1] + n)
         self._starts = starts
-        self._targets = _target_uvs(episodes)
+        self._targets, self._marks = _target_points(episodes)
 
     @staticmethod
     def _normalisation_stats(stats: dict[str, Any]) -> dict[str, dict[str, list[float]]]:
@@ -200,6 +222,7 @@ class DemoDataset:
             "actions": actions,
             "action_mask": mask,
             "target_uv": self._targets[ep].copy(),
+            "target_mark": self._marks[ep].copy(),
             "task": e["task"],
         }
 

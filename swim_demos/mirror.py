@@ -71,10 +71,11 @@ def mirror_sample(item: dict[str, Any]) -> dict[str, Any]:
     anchors = item["anchors"].copy()
     anchors[:, 0] = 1.0 - anchors[:, 0]
     out["anchors"] = anchors
-    if "target_uv" in item:
-        t = item["target_uv"].copy()
-        t[0] = 1.0 - t[0]
-        out["target_uv"] = t
+    for key in ("target_uv", "target_mark"):  # the base is on the axis: the nearest corner stays nearest
+        if key in item:
+            t = item[key].copy()
+            t[0] = 1.0 - t[0]
+            out[key] = t
     out["instruction"] = mirror_instruction(item["instruction"])
     return out
 

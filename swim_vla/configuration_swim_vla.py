@@ -122,6 +122,9 @@ class GroundingConfig:
 
     weight: float = 0.0
     hidden_size: int = 512
+    # weight of the target's pose: locator keypoint 1 supervised with the target's corner nearest
+    # the robot's base (its yaw up to its symmetry, which a wrap round a box depends on); 0: off
+    mark_weight: float = 0.0
 
 
 @dataclass
@@ -331,6 +334,11 @@ class SwimVLAConfig:
         if self.grounding.weight < 0:
             raise ConfigError(f"grounding.weight must be >= 0, got {self.grounding.weight}")
         pos("grounding.hidden_size", self.grounding.hidden_size)
+        if self.grounding.mark_weight < 0:
+            raise ConfigError(f"grounding.mark_weight must be >= 0, got {self.grounding.mark_weight}")
+        if self.grounding.mark_weight > 0 and (not self.locator.enabled or self.locator.keypoints < 2):
+            raise ConfigError("grounding.mark_weight: the target's corner supervises locator keypoint 1; needs "
+                              "locator.enabled with locator.keypoints >= 2")
         lc = self.locator
         for k in ("image_size", "channels", "keypoints", "fourier_bands"):
             pos(f"locator.{k}", getattr(lc, k))

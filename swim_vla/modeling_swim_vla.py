@@ -283,9 +283,12 @@ class SwimVLAModel(nn.Module):
     # ------------------------------------------------------------------ training
     def forward(self, images: torch.Tensor, instructions: Sequence[str], tendons: torch.Tensor, actions: torch.Tensor,
                 action_mask: torch.Tensor, anchors: Optional[torch.Tensor] = None,
-                target_uv: Optional[torch.Tensor] = None) -> dict[str, torch.Tensor]:
+                target_uv: Optional[torch.Tensor] = None,
+                target_mark: Optional[torch.Tensor] = None) -> dict[str, torch.Tensor]:
         """Training losses on normalised actions; masked (padded) steps do not contribute.
-        ``target_uv`` (B, 2) is NaN for items whose instruction names no object (no grounding loss)."""
+        ``target_uv`` (B, 2) is NaN for items whose instruction names no object (no grounding loss);
+        ``target_mark`` (B, 2), the target's corner nearest the base, supervises locator keypoint 1
+        (weight ``grounding.mark_weight``; NaN for a cylinder or no target)."""
         h, h_act, kp = self.encode_all(images, instructions, tendons)
         m = action_mask.float()[..., None]
         denom = (m.sum() * actions.shape[-1]).clamp(min=1.0)
@@ -328,6 +331,12 @@ class SwimVLAModel(nn.Module):
                 out["ground_loss"], out["ground_px"] = g_loss, (g_loss * W).detach()
                 if self.cfg.grounding.weight > 0:
                     out["loss"] = out["loss"] + self.cfg.grounding.weight * g_loss
+        if kp is not None and target_mark is not None and self.cfg.grounding.mark_weight > 0:
+            has = torch.isfinite(target_mark).all(dim=-1)
+            if bool(has.any()):
+                m_loss = (kp[:, 1].float()[has] - target_mark.float()[has]).norm(dim=-1).mean()
+                out["mark_loss"], out["mark_px"] = m_loss, (m_loss * self.cfg.image_shape[1]).detach()
+                out["loss"] = out["loss"] + self.cfg.grounding.mark_weight * m_loss
         return out
 
     # ------------------------------------------------------------------ inference

@@ -32,9 +32,9 @@ from .normalization import delta_normalizer, normalizers_from_stats, proprio_inp
 
 CKPT_DIR = "checkpoints"
 METRICS = "metrics.csv"
-FIELDS = ["step", "lr", "loss", "action_loss", "vsp_loss", "vsp_px", "ground_px", "scene_px", "samples_per_s",
-          "elapsed_s"]
-LOGGED = ("loss", "action_loss", "vsp_loss", "vsp_px", "ground_px", "scene_px")
+FIELDS = ["step", "lr", "loss", "action_loss", "vsp_loss", "vsp_px", "ground_px", "mark_px", "scene_px",
+          "samples_per_s", "elapsed_s"]
+LOGGED = ("loss", "action_loss", "vsp_loss", "vsp_px", "ground_px", "mark_px", "scene_px")
 KEEP_CHECKPOINTS = 2
 
 
@@ -60,8 +60,9 @@ def collate(items: list[dict]) -> dict[str, Any]:
         out["step"] = torch.tensor([int(it["step"]) for it in items], dtype=torch.long)
     if all("task" in it for it in items):
         out["task"] = [it["task"] for it in items]
-    if all("target_uv" in it for it in items):
-        out["target_uv"] = torch.from_numpy(np.stack([it["target_uv"] for it in items]).astype(np.float32))
+    for key in ("target_uv", "target_mark"):
+        if all(key in it for it in items):
+            out[key] = torch.from_numpy(np.stack([it[key] for it in items]).astype(np.float32))
     return out
 
 
@@ -137,8 +138,8 @@ def _batch_to(batch: dict, device: torch.device, norms, shift_px: int = 0,
         raise ConfigError("episode_clock: the dataset's samples carry no step")
     if last_command and "prev_command" not in batch:
         raise ConfigError("previous_command: the dataset's samples carry no prev_command")
-    images, (anchors, target) = random_shift(batch["image"], shift_px, generator,
-                                             (batch["anchors"], batch.get("target_uv")))
+    images, (anchors, target, mark) = random_shift(batch["image"], shift_px, generator,
+                                                   (batch["anchors"], batch.get("target_uv"), batch.get("target_mark")))
     return {
         "images": images.to(device, non_blocking=True),
         "instructions": batch["instruction"],
@@ -149,6 +150,7 @@ def _batch_to(batch: dict, device: torch.device, norms, shift_px: int = 0,
         "action_mask": held_mask(batch, hold_tasks).to(device),
         "anchors": anchors.to(device),
         "target_uv": None if target is None else target.to(device),
+        "target_mark": None if mark is None else mark.to(device),
     }
 
 
@@ -354,7 +356,7 @@ def _train(cfg: SwimVLAConfig, out_dir: Path, dataset: Any, steps: Optional[int]
                           cfg.previous_command, tuple(cfg.train.hold_tasks))
             with torch.autocast(device_type=dev.type, dtype=torch.bfloat16, enabled=bf16):
                 out = net(b["images"], b["instructions"], b["tendons"], b["actions"], b["action_mask"], b["anchors"],
-                          b["target_uv"])
+                          b["target_uv"], b["target_mark"])
                 if scenes is not None:
                     s_loss, out["scene_px"] = scene_loss(model, scenes, dev)
                     out["loss"] = out["loss"] + cfg.grounding.weight * s_loss

@@ -28,7 +28,7 @@ def fit_one_batch(model, b, steps: int, lr: float, metric: str) -> list[float]:
     out_metric = []
     for _ in range(steps):
         out = model(b["images"], b["instructions"], b["tendons"], b["actions"], b["action_mask"], b["anchors"],
-                    b["target_uv"])
+                    b["target_uv"], b.get("target_mark"))
         opt.zero_grad()
         out["loss"].backward()
         opt.step()

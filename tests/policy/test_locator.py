@@ -123,3 +123,36 @@ def test_locator_keys_are_validated():
 
     with pytest.raises(ConfigError, match="unknown key locator.enbled"):
         SwimVLAConfig.from_dict(d)
+
+
+def test_the_target_mark_supervises_keypoint_1_and_cylinders_take_no_part():
+    """``grounding.mark_weight``: keypoint 1 learns the target's corner (here: the other blob, a
+    point the locator can see), keypoint 0 still the centre; NaN marks add no loss."""
+    cfg = tiny_config("swim_vla", **LOCATOR, **{"grounding.weight": 1.0, "grounding.mark_weight": 1.0})
+    ds = SyntheticDemoDataset(8, seed=4)
+    torch.manual_seed(0)
+    model = SwimVLAModel(cfg)
+    b = _batch_to(collate([ds[i] for i in range(8)]), torch.device("cpu"), normalizers_from_stats(ds.stats))
+    b["target_mark"] = torch.from_numpy(np.stack([ds.pos[i, 1 - ds.target[i]] for i in range(8)]).astype(np.float32))
+    px = fit_one_batch(model, b, 80, 2e-3, "mark_px")
+    assert np.mean(px[-5:]) < 0.5 * px[0], (px[0], px[-5:])
+    out = model(b["images"], b["instructions"], b["tendons"], b["actions"], b["action_mask"], b["anchors"],
+                b["target_uv"], b["target_mark"])
+    assert float(out["ground_px"]) < 8.0 and float(out["mark_px"]) < 0.25 * px[0]  # two keypoints, two points
+    nan = torch.full_like(b["target_mark"], float("nan"))
+    out = model(b["images"], b["instructions"], b["tendons"], b["actions"], b["action_mask"], b["anchors"],
+                b["target_uv"], nan)
+    assert "mark_loss" not in out and torch.isfinite(out["loss"])
+    off = SwimVLAModel(tiny_config("swim_vla", **LOCATOR, **{"grounding.weight": 1.0}))
+    out = off(b["images"], b["instructions"], b["tendons"], b["actions"], b["action_mask"], b["anchors"],
+              b["target_uv"], b["target_mark"])
+    assert "mark_loss" not in out  # weight 0: the free keypoints stay free
+
+
+def test_mark_weight_is_validated_by_name():
+    with pytest.raises(ConfigError, match="grounding.mark_weight must be >= 0"):
+        tiny_config("swim_vla", **LOCATOR, **{"grounding.mark_weight": -1.0})
+    with pytest.raises(ConfigError, match="grounding.mark_weight: .*locator.enabled"):
+        tiny_config("swim_vla", **{"grounding.mark_weight": 0.5})
+    with pytest.raises(ConfigError, match="locator.keypoints >= 2"):
+        tiny_config("swim_vla", **{**LOCATOR, "locator.keypoints": 1, "grounding.mark_weight": 0.5})
