@@ -3,8 +3,11 @@
 # (`grounding.mark_weight` 0.5, as keypoint 0's centre; cylinders have no corner and are masked). With
 # keypoint 0 it gives the action head the target's yaw up to its symmetry. Why: grasp success falls with
 # how much a shape's pose matters (cylinders 87 %, hexagons 71 %, stars 62 %, boxes 23 % over five
-# draws), and the centre label says nothing about the yaw a wrap round a box depends on.
+# draws, the refined-grasps run), and the centre label says nothing about the yaw a box's wrap depends on.
 # Trained on data/demos_canonical, as swim_vla.yaml. Everything else as swim_vla.yaml.
+# Measured (40.5 min, 32.9 samples/s, 2 threads): packing 50/50, reaching 128/150, grasping 174/300 (fp32,
+# draws 0-2; 282/500 over five) against 50, 133, 182 (306/500); boxes 27/111 over five draws (26-28);
+# held-out phrasings 44 / 55 (45 / 60). Not adopted (docs/policy.md, "A twentieth lever").
 name: swim_vla_target_mark
 horizon: 15
 action_dim: 2
