@@ -210,3 +210,23 @@ def make_report(root: str | Path, out: str | Path | None = None, test_conditions
     print(table)
     print(f"wrote {sheet} and {out / 'summary.md'}")
     return {"contact_sheet": str(sheet), "tests": tests, "table": table}
+
+
+def training_coverage(results: list[dict[str, Any]], episodes: list[dict[str, Any]]) -> dict[str, dict[str, list[int]]]:
+    """A policy's training-split evaluation (``swim-flow eval --split train``: each slot's first draw)
+    split by whether the dataset demonstrates that draw or the expert's search failed on it and the
+    slot was redrawn: ``{target: {"demonstrated": [grasped, n], "redrawn": [grasped, n]}}`` (target
+    ``"-"`` for tasks with none). Why: it tells a policy that misses what it was shown from one that
+    misses what no demonstration covers (docs/policy.md, "Where the boxes are lost")."""
+    demonstrated = {e["condition_id"] for e in episodes}
+    out: dict[str, dict[str, list[int]]] = {}
+    for i, r in enumerate(results):
+        cid = r.get("condition_id")
+        if not isinstance(cid, str) or "-train-" not in cid or "success" not in r:
+            raise ValueError(f"result {i + 1}: needs a training condition_id and success (from `swim-flow eval "
+                             f"--split train`), got condition_id={cid!r}")
+        cell = out.setdefault(r.get("target_shape") or "-", {"demonstrated": [0, 0], "redrawn": [0, 0]})
+        c = cell["demonstrated" if cid in demonstrated else "redrawn"]
+        c[0] += bool(r["success"])
+        c[1] += 1
+    return out
