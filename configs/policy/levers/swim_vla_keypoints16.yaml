@@ -4,6 +4,9 @@
 # one of the three to the target's corner (the twentieth lever) cost stars 78 and hexagons 82 of 142
 # and 130 over five draws (81-88 and 92-100 in the runs before): where the body is against the target may be what
 # they carry. Trained on data/demos_canonical, as swim_vla.yaml. Everything else as swim_vla.yaml.
+# Measured (41.8 min at 31.9 samples/s, 2 threads): packing 50/50, reaching 132/150, grasping 153/300 (fp32,
+# draws 0-2; 268/500 over five) against 50, 133, 182 (306/500); boxes 25/111, stars 63/142 over five draws;
+# held-out phrasings 44 / 54 (45 / 60). Not adopted (docs/policy.md, "A twenty-first lever").
 name: swim_vla_keypoints16
 horizon: 15
 action_dim: 2
