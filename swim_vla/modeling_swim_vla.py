@@ -323,21 +323,22 @@ class SwimVLAModel(nn.Module):
                 out["loss"] = out["loss"] + self.cfg.vsp.weight * vsp_loss
         where = kp if kp is not None else (self.grounding(h) if self.grounding is not None else None)
         if where is not None and target_uv is not None:
-            has = torch.isfinite(target_uv).all(dim=-1)
-            if bool(has.any()):
-                diff = where[:, 0].float()[has] - target_uv.float()[has]
-                g_loss = diff.norm(dim=-1).mean()
-                W = self.cfg.image_shape[1]
-                out["ground_loss"], out["ground_px"] = g_loss, (g_loss * W).detach()
-                if self.cfg.grounding.weight > 0:
-                    out["loss"] = out["loss"] + self.cfg.grounding.weight * g_loss
+            self._add_point_loss(out, "ground", where[:, 0], target_uv, self.cfg.grounding.weight)
         if kp is not None and target_mark is not None and self.cfg.grounding.mark_weight > 0:
-            has = torch.isfinite(target_mark).all(dim=-1)
-            if bool(has.any()):
-                m_loss = (kp[:, 1].float()[has] - target_mark.float()[has]).norm(dim=-1).mean()
-                out["mark_loss"], out["mark_px"] = m_loss, (m_loss * self.cfg.image_shape[1]).detach()
-                out["loss"] = out["loss"] + self.cfg.grounding.mark_weight * m_loss
+            self._add_point_loss(out, "mark", kp[:, 1], target_mark, self.cfg.grounding.mark_weight)
         return out
+
+    def _add_point_loss(self, out: dict[str, torch.Tensor], name: str, pred: torch.Tensor, target: torch.Tensor,
+                        weight: float) -> None:
+        """Mean distance of predicted image points (B, 2) from their labels, over the items whose label
+        is finite (NaN: no such point), as ``{name}_loss`` and ``{name}_px``; added to the loss at ``weight``."""
+        has = torch.isfinite(target).all(dim=-1)
+        if not bool(has.any()):
+            return
+        loss = (pred.float()[has] - target.float()[has]).norm(dim=-1).mean()
+        out[f"{name}_loss"], out[f"{name}_px"] = loss, (loss * self.cfg.image_shape[1]).detach()
+        if weight > 0:
+            out["loss"] = out["loss"] + weight * loss
 
     # ------------------------------------------------------------------ inference
     @torch.no_grad()
