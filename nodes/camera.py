@@ -29,7 +29,8 @@ class Params:
     stall_timeout_s: float = param(0.5, "fail if no new frame arrives for this long (s)", ge=0.05, le=60)
     max_fps: float = param(0.0, "publish at most this many frames per second (0 = as fast as frames come)", ge=0)
     loop_file: bool = param(False, "restart a video file at its end instead of finishing")
-    open_timeout_s: float = param(5.0, "give up opening a stream after this long (s)", ge=0.1, le=120)
+    open_timeout_s: float = param(10.0, "give up opening a stream after this long (s; the camera, or the twin, "
+                                  "may come up after this node)", ge=0.1, le=120)
 
 
 SPEC = NodeSpec(

@@ -30,7 +30,8 @@ class Params:
         help="tendon lengths (m) at the reset pose, where the axes are armed: default = the nominal SpiRob "
              "model's (0.40248 m, straight); measure them on the rig")
     heartbeat_timeout_s: float = param(0.5, "fault when an axis sends no heartbeat for this long, s", ge=0.05)
-    arm_timeout_s: float = param(2.0, "time allowed for the axes to confirm closed loop, s", ge=0.1)
+    arm_timeout_s: float = param(10.0, "time allowed for the axes to appear and confirm closed loop, s "
+                                 "(the plant may come up after this node)", ge=0.1)
     play: int = param(0, "rows of each command_chunk to play (0 = all; 8 = first 8 of 15); sequences play whole", ge=0)
     on_empty: str = param("hold", "when nothing is left to play: hold the last torque, or zero", choices=("hold", "zero"))
     finish_when_done: bool = param(False, "return once a command_sequence has been played (after settle_s)")

@@ -72,7 +72,7 @@ class FrameGrabber:
     """Reads a camera in a thread and hands out its newest frame."""
 
     def __init__(self, source: str, stall_timeout_s: float = 0.5, loop_file: bool = False,
-                 open_timeout_s: float = 5.0, first_frame_timeout_s: float = 2.0) -> None:
+                 open_timeout_s: float = 10.0, first_frame_timeout_s: float = 2.0) -> None:
         import cv2
 
         if not stall_timeout_s > 0:

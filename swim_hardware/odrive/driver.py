@@ -64,7 +64,7 @@ class DriverConfig:
     torque_min: float = 0.0  # N m
     torque_max: float = 0.15  # N m
     heartbeat_timeout: float = 0.5  # s
-    arm_timeout: float = 2.0  # s
+    arm_timeout: float = 10.0  # s: controllers (or the twin) may come up after the host; nothing moves before arming
 
     def __post_init__(self) -> None:
         ids = tuple(self.node_ids)

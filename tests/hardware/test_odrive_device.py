@@ -85,12 +85,13 @@ def wait_until(pred, timeout: float, step: float = 0.005) -> bool:
 class Rig:
     """A device bus that listens, a plant, the device, and connecting buses for hosts."""
 
-    def __init__(self, node_ids=(0, 1), start_turns=(0.0, 0.0), **device_kw) -> None:
+    def __init__(self, node_ids=(0, 1), start_turns=(0.0, 0.0), start: bool = True, **device_kw) -> None:
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
         self.dev_bus = ZenohCanBus(channel="twin", endpoint=self.endpoint, listen=True)
         self.plant = Spool(len(node_ids), start_turns)
         self.device = ODriveDevice(self.dev_bus, list(node_ids), self.plant, watchdog_timeout=WATCHDOG, **device_kw)
-        self.device.start()
+        if start:
+            self.device.start()
         self.buses: list[ZenohCanBus] = []
 
     def bus(self) -> ZenohCanBus:
@@ -426,6 +427,26 @@ def test_arming_names_the_axis_that_does_not_come_up():
         with pytest.raises(ValueError, match="torque_min"):
             DriverConfig(torque_min=0.2, torque_max=0.1)
     finally:
+        rig.close()
+
+
+def test_arming_waits_for_controllers_that_come_up_late():
+    """The plant may come up seconds after the host: the twin starts with its dataflow (3.2 s on a
+    loaded machine, where the old 2 s default failed the README's main command) and a rig's
+    controllers boot. The default arming time covers that; nothing is driven before arming."""
+    rig = Rig(start=False)
+    drv = driver_for(rig)  # the default arm_timeout
+    late = threading.Timer(3.5, rig.device.start)
+    try:
+        late.start()
+        t0 = time.monotonic()
+        drv.arm()
+        assert time.monotonic() - t0 >= 3.4
+        assert all(rig.device.status(n).state is AxisState.CLOSED_LOOP_CONTROL for n in (0, 1))
+        assert drv.fault is None
+    finally:
+        late.cancel()
+        drv.close()
         rig.close()
 
 
