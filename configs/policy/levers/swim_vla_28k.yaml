@@ -7,7 +7,8 @@
 # at 20k. Trained on data/demos_canonical, as swim_vla.yaml.
 # Measured (68.8 min at 27.1 samples/s, 2 threads, on a machine slower than the shipped run's): packing 50/50,
 # reaching 134/150, grasping 157/300 (fp32, draws 0-2; 268/500 over five) against 50, 133, 182 (306/500);
-# boxes 25/111 over five draws; held-out phrasings 45/50. Not adopted (docs/policy.md, twenty-second lever).
+# boxes 25/111 over five draws; held-out phrasings (draw 0)
+# reaching 45/50, grasping 50/100. Not adopted (docs/policy.md, twenty-second lever).
 name: swim_vla_28k
 horizon: 15
 action_dim: 2
