@@ -9,6 +9,7 @@ Target: p50 <= 25 ms per query on the 2-core CPU.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 import numpy as np
@@ -38,7 +39,7 @@ def main() -> None:
         raise SystemExit(f"{args.config}: tendon_velocity configs are not measured here (the synthetic "
                          "dataset has no tendon series to normalise the change by)")
     ds = SyntheticDemoDataset(max(16, args.batch), seed=0)
-    norms = normalizers_from_stats(ds.stats)
+    norms = normalizers_from_stats(ds.stats, dataclasses.asdict(cfg.normalization))
     torch.manual_seed(0)
     model = SwimVLAModel(cfg)
     counts = model.param_counts()

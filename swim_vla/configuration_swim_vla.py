@@ -104,6 +104,20 @@ class DiffusionConfig:
 
 
 @dataclass
+class NormalizationConfig:
+    """Which bounds map each quantity to [-1, 1] (OpenVLA-OFT's normalisation types).
+
+    ``bounds_q99``: the 1st/99th percentiles, values outside clipped (OpenVLA-OFT's LIBERO default);
+    ``bounds``: the minimum and maximum (its ALOHA one). Why it matters for commands: the experts'
+    hardest grasps re-wrap to the drive limit (0.15 N m), which lies above q99 (0.138 N m), so under
+    ``bounds_q99`` the policy can never ask for the last 8 % of either drive's torque.
+    """
+
+    commands: str = "bounds_q99"
+    tendons: str = "bounds_q99"
+
+
+@dataclass
 class VSPConfig:
     """Visual Soft Proprioception: 2-layer MLP on h_t -> ordered anchors; weight 0 disables it."""
 
@@ -242,6 +256,7 @@ class SwimVLAConfig:
     trunk: TrunkConfig = field(default_factory=TrunkConfig)
     head: HeadConfig = field(default_factory=HeadConfig)
     diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
+    normalization: NormalizationConfig = field(default_factory=NormalizationConfig)
     vsp: VSPConfig = field(default_factory=VSPConfig)
     grounding: GroundingConfig = field(default_factory=GroundingConfig)
     locator: LocatorConfig = field(default_factory=LocatorConfig)
@@ -327,6 +342,12 @@ class SwimVLAConfig:
             raise ConfigError(f"diffusion.guidance_scale must be > 0, got {d.guidance_scale}")
         if d.guidance_scale != 1.0 and d.cond_dropout == 0.0:
             raise ConfigError("diffusion.guidance_scale != 1 needs diffusion.cond_dropout > 0 (a trained null condition)")
+        from .normalization import KINDS
+
+        for k in ("commands", "tendons"):
+            kind = getattr(self.normalization, k)
+            if kind not in KINDS:
+                raise ConfigError(f"normalization.{k} must be one of {list(KINDS)}, got {kind!r}")
         if self.vsp.weight < 0:
             raise ConfigError(f"vsp.weight must be >= 0, got {self.vsp.weight}")
         pos("vsp.hidden_size", self.vsp.hidden_size)

@@ -1,8 +1,10 @@
-"""BOUNDS_Q99 normalisation (OpenVLA-OFT) for commands and tendon lengths.
+"""Bounds normalisation (OpenVLA-OFT's BOUNDS_Q99 and BOUNDS) for commands and tendon lengths.
 
-``clip(2 (x - q01) / (q99 - q01 + 1e-8) - 1, -1, 1)``; dimensions that are constant in the data
-(min == max) map to 0; inverse ``0.5 (a + 1) (q99 - q01 + 1e-8) + q01``. The bounds come from the
-dataset's ``.stats`` and are stored in the checkpoint, never hard-coded.
+``clip(2 (x - lo) / (hi - lo + 1e-8) - 1, -1, 1)``; dimensions that are constant in the data
+(min == max) map to 0; inverse ``0.5 (a + 1) (hi - lo + 1e-8) + lo``. ``bounds_q99``: lo, hi = the
+1st/99th percentiles (values beyond them are clipped); ``bounds``: the minimum and maximum. The bounds
+come from the dataset's ``.stats`` and are stored in the checkpoint, never hard-coded. (The
+``q01``/``q99`` attribute and key names are the low/high bounds whichever kind chose them.)
 """
 
 from __future__ import annotations
@@ -14,13 +16,17 @@ import torch
 
 EPS = 1e-8
 REQUIRED = ("q01", "q99")
+#: Normalisation kind -> the ``stats`` keys of its low and high bounds.
+KINDS = {"bounds_q99": ("q01", "q99"), "bounds": ("min", "max")}
 
 
 class Normalizer:
     """Per-dimension q01/q99 bounds for one quantity (e.g. ``commands``)."""
 
-    def __init__(self, name: str, q01: Any, q99: Any, vmin: Any = None, vmax: Any = None) -> None:
+    def __init__(self, name: str, q01: Any, q99: Any, vmin: Any = None, vmax: Any = None,
+                 kind: str = "bounds_q99") -> None:
         self.name = name
+        self.kind = kind
         self.q01 = np.asarray(q01, dtype=np.float32).reshape(-1)
         self.q99 = np.asarray(q99, dtype=np.float32).reshape(-1)
         if self.q01.shape != self.q99.shape:
@@ -38,21 +44,28 @@ class Normalizer:
         return int(self.q01.shape[0])
 
     @classmethod
-    def from_stats(cls, name: str, stats: Mapping[str, Any]) -> "Normalizer":
+    def from_stats(cls, name: str, stats: Mapping[str, Any], kind: str = "bounds_q99") -> "Normalizer":
+        if kind not in KINDS:
+            raise ValueError(f"normalisation of {name!r}: unknown kind {kind!r} (expected one of {list(KINDS)})")
         if name not in stats:
             raise KeyError(f"dataset stats lack {name!r} (have {sorted(stats)})")
         s = stats[name]
-        for k in REQUIRED:
+        lo, hi = KINDS[kind]
+        for k in (lo, hi):
             if k not in s:
-                raise KeyError(f"dataset stats[{name!r}] lacks {k!r}")
-        return cls(name, s["q01"], s["q99"], s.get("min"), s.get("max"))
+                raise KeyError(f"dataset stats[{name!r}] lacks {k!r} (normalisation {kind})")
+        return cls(name, s[lo], s[hi], s.get("min"), s.get("max"), kind=kind)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"q01": self.q01.tolist(), "q99": self.q99.tolist(), "constant": self.constant.tolist()}
+        return {"kind": self.kind, "q01": self.q01.tolist(), "q99": self.q99.tolist(),
+                "constant": self.constant.tolist()}
 
     @classmethod
     def from_dict(cls, name: str, d: Mapping[str, Any]) -> "Normalizer":
-        n = cls(name, d["q01"], d["q99"])
+        kind = d.get("kind", "bounds_q99")  # checkpoints before the kind was stored are all bounds_q99
+        if kind not in KINDS:
+            raise ValueError(f"stats[{name!r}].kind: unknown normalisation {kind!r} (expected one of {list(KINDS)})")
+        n = cls(name, d["q01"], d["q99"], kind=kind)
         n.constant = np.asarray(d.get("constant", [False] * n.dim), dtype=bool)
         return n
 
@@ -72,9 +85,11 @@ class Normalizer:
         return 0.5 * (a + 1) * (hi - lo + EPS) + lo
 
 
-def normalizers_from_stats(stats: Mapping[str, Any]) -> dict[str, Normalizer]:
-    """Command and tendon normalisers from a dataset's ``.stats``."""
-    return {k: Normalizer.from_stats(k, stats) for k in ("commands", "tendons")}
+def normalizers_from_stats(stats: Mapping[str, Any], kinds: Mapping[str, str] | None = None) -> dict[str, Normalizer]:
+    """Command and tendon normalisers from a dataset's ``.stats``; ``kinds`` maps a quantity to its
+    normalisation (``KINDS``; default ``bounds_q99``), e.g. ``config.normalization``'s."""
+    kinds = kinds or {}
+    return {k: Normalizer.from_stats(k, stats, kinds.get(k, "bounds_q99")) for k in ("commands", "tendons")}
 
 
 #: Quantile of |change| that bounds the tendon-change normaliser (both columns share it, so the

@@ -9,6 +9,7 @@ trunk whenever the config names ``trunk.pretrained_dir``.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 import os
 import shutil
@@ -262,7 +263,7 @@ def _train(cfg: SwimVLAConfig, out_dir: Path, dataset: Any, steps: Optional[int]
         from swim_demos.mirror import MirroredDemos
 
         dataset = MirroredDemos(dataset)
-    norms = normalizers_from_stats(dataset.stats)
+    norms = normalizers_from_stats(dataset.stats, dataclasses.asdict(cfg.normalization))
     if cfg.tendon_velocity:
         if not hasattr(dataset, "tendon_series"):
             raise ConfigError("tendon_velocity needs a dataset of episodes (its tendon_series), not "

@@ -95,3 +95,43 @@ def test_bad_stats_rejected():
         normalizers_from_stats({"commands": {"q01": [0, 0]}, "tendons": {"q01": [0, 0], "q99": [1, 1]}})
     with pytest.raises(ValueError, match="q99 < q01"):
         Normalizer("tendons", [1.0, 0.0], [0.0, 1.0])
+
+
+def _commands_with_a_saturated_tail():
+    """Torques like the grasp demonstrations: most below 0.12, fewer than 1 % at the drive limit 0.15."""
+    rng = np.random.default_rng(1)
+    x = rng.uniform(0.0, 0.12, size=(1000, 2)).astype(np.float32)
+    x[:5] = 0.15  # 0.5 % at the limit: above the 99th percentile
+    return {"commands": {"q01": np.quantile(x, 0.01, 0), "q99": np.quantile(x, 0.99, 0), "min": x.min(0),
+                         "max": x.max(0)},
+            "tendons": {"q01": [0.2, 0.2], "q99": [0.3, 0.3], "min": [0.2, 0.2], "max": [0.3, 0.3]}}
+
+
+def test_bounds_kind_lets_the_policy_reach_the_drive_limit():
+    stats = _commands_with_a_saturated_tail()
+    q99 = normalizers_from_stats(stats)["commands"]
+    full = normalizers_from_stats(stats, {"commands": "bounds"})["commands"]
+    top = torch.ones(1, 2)  # the largest value a clipped diffusion sample can take
+    assert q99.unnormalize(top).max().item() < 0.1499  # bounds_q99: the limit is out of reach
+    torch.testing.assert_close(full.unnormalize(top), torch.full((1, 2), 0.15), atol=1e-6, rtol=0)
+    # under bounds the limit and a torque just below it stay apart; under bounds_q99 both clip to 1
+    pair = torch.tensor([[0.15, 0.14]])
+    assert full.normalize(pair)[0, 0] > full.normalize(pair)[0, 1]
+    assert q99.normalize(pair)[0, 0] == q99.normalize(pair)[0, 1] == 1.0
+    assert normalizers_from_stats(stats, {"commands": "bounds"})["tendons"].kind == "bounds_q99"
+
+
+def test_normalisation_kind_survives_the_checkpoint_dict():
+    stats = _commands_with_a_saturated_tail()
+    n = normalizers_from_stats(stats, {"commands": "bounds"})["commands"]
+    back = Normalizer.from_dict("commands", n.to_dict())
+    assert back.kind == "bounds" and np.allclose(back.q99, 0.15)
+    legacy = {k: v for k, v in n.to_dict().items() if k != "kind"}  # checkpoints written before kinds
+    assert Normalizer.from_dict("commands", legacy).kind == "bounds_q99"
+    with pytest.raises(ValueError, match=r"stats\['commands'\]\.kind.*'minmax'"):
+        Normalizer.from_dict("commands", {**n.to_dict(), "kind": "minmax"})
+    with pytest.raises(ValueError, match="unknown kind 'minmax'"):
+        normalizers_from_stats(stats, {"commands": "minmax"})
+    with pytest.raises(KeyError, match="lacks 'max'"):
+        normalizers_from_stats({"commands": {"q01": [0, 0], "q99": [1, 1], "min": [0, 0]},
+                                "tendons": stats["tendons"]}, {"commands": "bounds"})

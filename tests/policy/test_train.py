@@ -233,3 +233,23 @@ def test_cli_registers_train():
     register(p.add_subparsers())
     args = p.parse_args(["train", "--config", "c.yaml", "--data", "d", "--out", "o", "--steps", "5", "--resume"])
     assert args.steps == 5 and args.resume and callable(args.func)
+
+
+def test_bounds_normalisation_is_what_training_ships(tmp_path):
+    """normalization.commands: bounds -> the checkpoint's command bounds are the data's min/max."""
+    ds = SyntheticDemoDataset(8, seed=1)
+    cfg = tiny_config("swim_vla", **{"normalization.commands": "bounds"})
+    r = train(cfg, tmp_path, dataset=ds, steps=1, progress=False)
+    pol = Policy.load(r["policy"])
+    n = pol.normalizers["commands"]
+    assert n.kind == "bounds"
+    np.testing.assert_allclose(n.q01, ds.stats["commands"]["min"], rtol=1e-6)
+    np.testing.assert_allclose(n.q99, ds.stats["commands"]["max"], rtol=1e-6)
+    assert pol.normalizers["tendons"].kind == "bounds_q99"
+
+
+def test_normalisation_kind_is_validated():
+    from swim_vla.configuration_swim_vla import ConfigError
+
+    with pytest.raises(ConfigError, match=r"normalization\.commands must be one of \['bounds_q99', 'bounds'\]"):
+        tiny_config("swim_vla", **{"normalization.commands": "minmax"})
