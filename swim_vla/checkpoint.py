@@ -171,7 +171,10 @@ def load_model(ckpt_dir: str | Path, kinds: tuple[str, ...] = KINDS):
     if extra:
         raise CheckpointError(f"{ckpt_dir}: unexpected tensors for this config, e.g. {extra[:3]}")
     model.load_state_dict(tensors, strict=True)
-    normalizers = {k: Normalizer.from_dict(k, v) for k, v in meta["stats"].items()}
+    try:
+        normalizers = {k: Normalizer.from_dict(k, v) for k, v in meta["stats"].items()}
+    except (KeyError, TypeError, ValueError) as e:  # a hand-edited or foreign meta.json
+        raise CheckpointError(f"{Path(ckpt_dir) / 'meta.json'}: bad normalisation stats: {e}") from None
     needed = ("commands", "tendons") + (("tendon_deltas",) if cfg.tendon_velocity else ())
     missing = [k for k in needed if k not in normalizers]
     if missing:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from swim_vla.checkpoint import CheckpointError, save_checkpoint
+from swim_vla.checkpoint import FORMAT, CheckpointError, save_checkpoint
 from swim_vla.configuration_swim_vla import ConfigError, SwimVLAConfig
 from swim_vla.modeling_swim_vla import SwimVLAModel
 from swim_vla.normalization import normalizers_from_stats
@@ -199,6 +199,12 @@ def test_checkpoint_validation(tmp_path):
         Policy.load(d)
     with pytest.raises(CheckpointError, match="no such checkpoint directory"):
         Policy.load(tmp_path / "nope")
+    # an unknown normalisation kind in the stats: named, never silently read as q01/q99
+    meta["format"] = FORMAT
+    meta["stats"]["commands"]["kind"] = "minmax"
+    (d / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match=r"meta\.json: bad normalisation stats: .*kind: unknown normalisation 'minmax'"):
+        Policy.load(d)
     # shape mismatch between config and weights
     _, _, _, d2 = _saved_policy(tmp_path / "b")
     cfg = json.loads((d2 / "config.json").read_text())
