@@ -1,10 +1,14 @@
 # The shipped recipe (swim_vla.yaml) with the commands normalised by their minimum and maximum
 # (OpenVLA-OFT's BOUNDS, as for ALOHA) instead of their 1st/99th percentiles (BOUNDS_Q99, as for
-# LIBERO). Why: the experts' hardest grasps (boxes, stars) re-wrap to the drive limit, 0.15 N m, and
-# the mirrored data's q99 is 0.138 N m; BOUNDS_Q99 clips every training target above it, so the
-# shipped policy never commands more than 0.138 N m (its failed grasps peak at 0.128 N m median,
-# none above 0.133) where 10 % of the grasp demonstrations reach the limit. Everything else as
-# swim_vla.yaml; trained on data/demos_canonical.
+# LIBERO). Why: 71 of the 592 grasp demonstrations (12 %) re-wrap above the mirrored data's q99,
+# 0.138 N m, up to the drive limit 0.15 N m; BOUNDS_Q99 clips every training target above it, so the
+# shipped policy never commands more than 0.138 N m (its largest command over two test draws is
+# exactly that), and 22 of those 71 demonstrations no longer grasp when replayed clipped. Everything
+# else as swim_vla.yaml; trained on data/demos_canonical.
+# Measured (52.1 min at 25.6 samples/s, 2 threads alone): packing 50/50, reaching 134/150, grasping
+# 186/300 (fp32, draws 0-2; 302/500 over five) against 50, 133, 182 (306/500); boxes 27/111; held-out
+# phrasings (draw 0) reaching 49/50, grasping 61/100. It sends the limit in 56 of 500 grasps, 51 of
+# them failures (stalled wraps). Not adopted (docs/policy.md, twenty-third lever).
 name: swim_vla_bounds
 horizon: 15
 action_dim: 2
