@@ -3,6 +3,10 @@
 # the training batches more closely (VSP 2.1 -> 1.2 px) and grasped 38 fewer of 500 (swim_vla_28k),
 # so the shipped 20,000 may already be past the best point; 14,000 is the same factor (1.4) the other
 # way, and would also leave a third of the issue's hour free. Trained on data/demos_canonical.
+# Measured (33.2 min at 28.1 samples/s, 2 threads alone): packing 50/50, reaching 133/150, grasping
+# 181/300 (fp32, draws 0-2; 300/500 over five) against 50, 133, 182 (306/500); boxes 30/111; held-out
+# phrasings (draw 0) reaching 45/50, grasping 49/100 (20k: 60). Not adopted (docs/policy.md,
+# twenty-fourth lever).
 name: swim_vla_14k
 horizon: 15
 action_dim: 2
