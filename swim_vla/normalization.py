@@ -15,13 +15,13 @@ import numpy as np
 import torch
 
 EPS = 1e-8
-REQUIRED = ("q01", "q99")
 #: Normalisation kind -> the ``stats`` keys of its low and high bounds.
 KINDS = {"bounds_q99": ("q01", "q99"), "bounds": ("min", "max")}
 
 
 class Normalizer:
-    """Per-dimension q01/q99 bounds for one quantity (e.g. ``commands``)."""
+    """Per-dimension low/high bounds (``q01``/``q99``) for one quantity (e.g. ``commands``), chosen by
+    ``kind`` (a key of ``KINDS``)."""
 
     def __init__(self, name: str, q01: Any, q99: Any, vmin: Any = None, vmax: Any = None,
                  kind: str = "bounds_q99") -> None:
