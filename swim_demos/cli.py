@@ -40,7 +40,8 @@ def register(subparsers: Any) -> None:
                         "grasps (no swing, near one profile, the four most alike: the shipped "
                         "checkpoint's data), grasping=feedback the closed-loop wrap controller "
                         "(swim_demos/experts/wrap_feedback.py), grasping=robust the canonical grasps that "
-                        "survive most perturbed replays, grasping=refined the canonical grasps and, where "
+                        "survive most perturbed replays, grasping=pose_robust those that also survive the target "
+                        "turned and moved a little, grasping=refined the canonical grasps and, where "
                         "they find none, grasps refined from their best in command space; default: each "
                         "task's own expert")
     g.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -214,6 +214,7 @@ _VARIANTS: dict[str, dict[str, str]] = {
     Task.GRASPING.value: {"feedback": "swim_demos.experts.wrap_feedback:FeedbackGraspingExpert",
                           "canonical": "swim_demos.experts.grasping:CanonicalGraspingExpert",
                           "robust": "swim_demos.experts.grasping:RobustGraspingExpert",
+                          "pose_robust": "swim_demos.experts.grasping:PoseRobustGraspingExpert",
                           "refined": "swim_demos.experts.grasping:RefinedGraspingExpert"},
 }
 

@@ -230,6 +230,22 @@ class RobustGraspingExpert(CanonicalGraspingExpert):
         super().__init__(config)
 
 
+#: The pose-robust variant's search: the robust one, each of its 8 replays also turning the target by
+#: N(0, 5 deg) and moving it by N(0, 2 mm) per axis. Why these: a box grasp replayed on the box turned
+#: by 5 deg grasps in half the cases, by 10 deg in a third (docs/policy.md, "A twenty-fifth lever"), and
+#: 2 mm is under a pixel of the 256 px frame; larger moves leave almost no box grasp to choose.
+POSE_ROBUST_GRASP_SEARCH = replace(ROBUST_GRASP_SEARCH, robust_yaw_deg=5.0, robust_shift=0.002)
+
+
+class PoseRobustGraspingExpert(CanonicalGraspingExpert):
+    """Canonical grasps chosen for a wide basin in the target's pose as well as in the commands
+    (``--expert grasping=pose_robust``): the policy reads a box's yaw to tens of degrees, so of the
+    successes it should imitate the ones that still grasp the target turned and moved a little."""
+
+    def __init__(self, config: SearchConfig = POSE_ROBUST_GRASP_SEARCH):
+        super().__init__(config)
+
+
 #: The refined variant's search: the canonical one (its first 60 rollouts), then command-space
 #: refinement of the best sequences where those found no grasp (``SearchConfig.refine_after``), up to
 #: 240 rollouts in all: a refined grasp is found late, and a dataset needs four distinct ones (with 120,

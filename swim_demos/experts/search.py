@@ -24,7 +24,11 @@ With ``robust_trials`` = K the search goes on until ``robust_pool`` successes ex
 ends), replays each of them K times with the same K perturbations (a per-replay gain on both drives
 and AR(1) noise per step, held ``robust_extend`` steps longer), and chooses the ``n`` demonstrations
 that grasp in most of those replays, as alike as the threshold allows among equally robust ones.
-The replays are judged like any candidate but do not count against ``max_rollouts``.
+The replays are judged like any candidate but do not count against ``max_rollouts``. With
+``robust_yaw_deg`` / ``robust_shift`` each replay also turns and moves the target a little (the
+policy sees a 4-px box at 112 px and cannot read its yaw to a few degrees, while a box grasp
+replayed on the box turned by 10 deg grasps in a third of the cases: docs/policy.md, "A
+twenty-fifth lever"), so the choice favours grasps that tolerate the pose the policy gets wrong.
 
 Command-space refinement (``SearchConfig.refine_after``): a profile family is a small set of shapes
 of torque over time; where none of them grasps (most box poses: the round loop stalls on a face),
@@ -43,11 +47,12 @@ verified from reset (the simulation is deterministic), so the accepted sequence 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Callable, Protocol
 
 import numpy as np
 
+from spirob.scene import SceneSpecError
 from swim_demos.experts.base import (ExpertPlanError, MAX_STEPS, SearchStats, distance_matrix, greedy_select,
                                     min_distance, pad_to, select_compact, select_distinct)
 
@@ -111,6 +116,10 @@ class SearchConfig:
     robust_rho: float = 0.8
     robust_gain: float = 0.05
     robust_extend: int = 10
+    #: Pose perturbations of the robust replays (module doc): the std of a turn of the target
+    #: about its centre (deg) and of a shift of it on the table (m, each axis); 0 = the pose as is.
+    robust_yaw_deg: float = 0.0
+    robust_shift: float = 0.0
     #: Command-space refinement (module doc): once this many rollouts found no success, new
     #: candidates are the best-scoring sequences so far plus smooth noise (``knot_noise``: ``refine_std``
     #: N m at ``refine_knots`` knots over ``refine_length`` steps, parents the ``refine_parents``
@@ -137,6 +146,9 @@ class SearchConfig:
             raise ValueError(f"SearchConfig.robust_pool: must be >= 1, got {self.robust_pool}")
         if self.robust_noise < 0 or self.robust_gain < 0 or not 0 <= self.robust_rho < 1:
             raise ValueError("SearchConfig.robust_noise / robust_gain: must be >= 0, robust_rho in [0, 1)")
+        if self.robust_yaw_deg < 0 or self.robust_shift < 0:
+            raise ValueError("SearchConfig.robust_yaw_deg / robust_shift: must be >= 0, got "
+                             f"{self.robust_yaw_deg} / {self.robust_shift}")
         if self.refine_after is not None and not 0 <= self.refine_after < self.max_rollouts:
             raise ValueError(f"SearchConfig.refine_after: must be in [0, max_rollouts), got {self.refine_after}")
         if self.refine_std <= 0 or self.refine_knots < 2 or self.refine_parents < 1:
@@ -406,21 +418,55 @@ def perturbations(cfg: SearchConfig, rng: np.random.Generator, steps: int = MAX_
     return out
 
 
+def pose_perturbations(cfg: SearchConfig, rng: np.random.Generator, k: int
+                       ) -> list[tuple[float, float, float]]:
+    """``k`` (turn in rad, dx, dy in m) moves of the target, the same for every success; none
+    drawn (and the rng untouched) when both stds are 0, so the command-only choice is unchanged."""
+    if cfg.robust_yaw_deg == 0 and cfg.robust_shift == 0:
+        return [(0.0, 0.0, 0.0)] * k
+    z = rng.standard_normal((k, 3))
+    return [(float(np.radians(cfg.robust_yaw_deg) * a), float(cfg.robust_shift * b), float(cfg.robust_shift * c))
+            for a, b, c in z]
+
+
+def moved_target(spec: Any, turn: float, dx: float, dy: float) -> Any:
+    """The same scene with its target turned by ``turn`` rad about its centre and moved by (dx, dy);
+    a SceneSpecError if that puts it in the body or another object."""
+    if turn == 0 and dx == 0 and dy == 0:
+        return spec
+    i = spec.target_index
+    if i is None:
+        raise ValueError(f"{spec.condition_id}: the pose perturbation needs a target, the scene has none")
+    t = spec.objects[i]
+    objects = list(spec.objects)
+    objects[i] = replace(t, x=t.x + dx, y=t.y + dy, yaw=t.yaw + turn)
+    moved = replace(spec, objects=tuple(objects))
+    moved.validate()
+    return moved
+
+
 def robustness(seqs: list[np.ndarray], env: Any, spec: Any, score_fn: Callable[[Any], float],
                cfg: SearchConfig, rng: np.random.Generator, check: Callable[[Any], bool] | None,
                start: int, limits: tuple[float, float], stats: SearchStats) -> np.ndarray:
     """Share of the perturbed replays (module doc) in which each sequence still succeeds."""
     lo, hi = limits
     draws = perturbations(cfg, rng)
+    specs = []
+    for pose in pose_perturbations(cfg, rng, len(draws)):
+        try:
+            specs.append(moved_target(spec, *pose))
+        except SceneSpecError:  # moved into the body or another object: replay the pose as is
+            specs.append(spec)
+            stats.extra["pose_invalid"] = stats.extra.get("pose_invalid", 0) + 1
     rates = np.zeros(len(seqs))
     for i, seq in enumerate(seqs):
         seq = np.asarray(seq, np.float64)
         longer = np.concatenate([seq, np.repeat(seq[-1:], cfg.robust_extend, axis=0)])[:MAX_STEPS]
         wins = 0
-        for gain, noise in draws:
+        for (gain, noise), moved in zip(draws, specs):
             cmds = longer.copy()
             cmds[start:] = np.clip(gain * cmds[start:] + noise[start:len(cmds)], lo, hi)
-            ok, _, _ = rollout(env, spec, cmds, score_fn, True, cfg.hold, check, start=start)
+            ok, _, _ = rollout(env, moved, cmds, score_fn, True, cfg.hold, check, start=start)
             wins += ok is not None
         rates[i] = wins / len(draws)
     stats.extra["robust_rollouts"] = len(seqs) * len(draws)

@@ -105,3 +105,70 @@ def test_robust_expert_plans_verified_grasps_more_robust_than_its_pool() -> None
         assert extra["robust_rollouts"] == extra["robust_pool"] * expert.config.robust_trials
         gains.append(extra["robust_chosen_mean"] - extra["robust_pool_mean"])
     assert min(gains) >= 0.0 and max(gains) > 0.0, gains
+
+
+# ----- the target's pose in the robust replays (``robust_yaw_deg`` / ``robust_shift``) -----------
+
+def test_moved_target_turns_and_moves_only_the_target() -> None:
+    from swim_demos.experts.search import moved_target
+
+    spec = _spec()
+    assert moved_target(spec, 0.0, 0.0, 0.0) is spec
+    moved = moved_target(spec, 0.1, 0.002, -0.001)
+    i = spec.target_index
+    t, m = spec.objects[i], moved.objects[i]
+    assert (m.yaw - t.yaw, m.x - t.x, m.y - t.y) == pytest.approx((0.1, 0.002, -0.001))
+    assert (m.shape, m.size, m.aspect, m.colour) == (t.shape, t.size, t.aspect, t.colour)
+    assert [o for k, o in enumerate(moved.objects) if k != i] == [o for k, o in enumerate(spec.objects) if k != i]
+    assert moved.instruction == spec.instruction and spec.objects[i].yaw == t.yaw  # the original is untouched
+    no_target = replace(spec, objects=tuple(o for o in spec.objects if o is not t))
+    with pytest.raises(ValueError, match="needs a target"):
+        moved_target(no_target, 0.1, 0.0, 0.0)
+
+
+def test_pose_perturbations_are_off_by_default_and_sized_when_on() -> None:
+    from swim_demos.experts.search import pose_perturbations
+
+    rng = np.random.default_rng(5)
+    assert pose_perturbations(SearchConfig(), rng, 3) == [(0.0, 0.0, 0.0)] * 3
+    assert rng.standard_normal() == np.random.default_rng(5).standard_normal()  # rng untouched when off
+    cfg = SearchConfig(robust_yaw_deg=5.0, robust_shift=0.002)
+    poses = np.array(pose_perturbations(cfg, np.random.default_rng(1), 4000))
+    assert np.degrees(poses[:, 0]).std() == pytest.approx(5.0, rel=0.05)
+    assert poses[:, 1:].std(axis=0) == pytest.approx([0.002, 0.002], rel=0.05)
+    assert pose_perturbations(cfg, np.random.default_rng(1), 5) == pose_perturbations(cfg, np.random.default_rng(1), 5)
+    with pytest.raises(ValueError, match="robust_yaw_deg / robust_shift: must be >= 0"):
+        SearchConfig(robust_yaw_deg=-1.0).validate()
+
+
+def test_robustness_replays_on_the_moved_target() -> None:
+    import swim_demos.experts.search as search
+
+    spec = _spec()
+    seqs = CanonicalGraspingExpert().plan(spec, np.random.default_rng(condition_seed(0, spec.condition_id)), n=4)
+    env = sim.physics_env()
+    tmin, tmax = sim.torque_range(env)
+    limits = (tmin, float32_top(tmin, tmax))
+    quiet = SearchConfig(robust_trials=2, robust_noise=0.0, robust_gain=0.0)
+    orig = search.pose_perturbations
+    t = spec.target
+    away = 0.06 / np.hypot(t.x, t.y)  # the target 6 cm further out: the body wraps round nothing
+    search.pose_perturbations = lambda cfg, rng, k: [(0.0, away * t.x, away * t.y)] * k
+    try:
+        rates = robustness(seqs, env, spec, grasp_score, quiet, np.random.default_rng(0), None, 0, limits,
+                           SearchStats())
+    finally:
+        search.pose_perturbations = orig
+    assert rates.tolist() == [0.0] * 4
+    assert robustness(seqs, env, spec, grasp_score, quiet, np.random.default_rng(0), None, 0, limits,
+                      SearchStats()).tolist() == [1.0] * 4  # and back where it was, every grasp grasps
+
+
+def test_pose_robust_expert_is_the_robust_one_with_the_pose_perturbed() -> None:
+    from swim_demos.experts.grasping import PoseRobustGraspingExpert
+
+    pose, robust = PoseRobustGraspingExpert().config, RobustGraspingExpert().config
+    assert isinstance(get_expert("grasping", "pose_robust"), PoseRobustGraspingExpert)
+    assert (pose.robust_yaw_deg, pose.robust_shift) == (5.0, 0.002)
+    assert replace(pose, robust_yaw_deg=0.0, robust_shift=0.0) == robust
+    assert (robust.robust_yaw_deg, robust.robust_shift) == (0.0, 0.0)  # the robust lever's data is unchanged

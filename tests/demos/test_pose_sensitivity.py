@@ -1,0 +1,71 @@
+"""``scripts/pose_sensitivity.py``: grasping demonstrations replayed on the target turned and moved."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import importlib.util
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from spirob.sampling import sample_conditions
+from swim_demos.experts.grasping import CanonicalGraspingExpert
+from swim_demos.experts.search import moved_target
+from swim_demos.sim import rollout
+from swim_demos.generate import condition_seed
+
+SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "pose_sensitivity.py"
+
+
+def _script():
+    spec = importlib.util.spec_from_file_location("pose_sensitivity", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_replays_grasp_as_shown_and_not_on_a_target_moved_away(tmp_path, capsys):
+    spec = sample_conditions("grasping", "train", n=1)[0]
+    seqs = CanonicalGraspingExpert().plan(spec, np.random.default_rng(condition_seed(0, spec.condition_id)), n=2)
+    folder = tmp_path / "data" / "conditions" / spec.condition_id
+    folder.mkdir(parents=True)
+    (folder / "condition.json").write_text(json.dumps({
+        "status": "ok", "spec": spec.to_dict(), "commands": [np.asarray(s, float).tolist() for s in seqs]}))
+    # a failed slot is skipped, not replayed
+    (tmp_path / "data" / "conditions" / "grasping-train-0001").mkdir()
+    (tmp_path / "data" / "conditions" / "grasping-train-0001" / "condition.json").write_text(
+        json.dumps({"status": "failed", "spec": spec.to_dict(), "commands": []}))
+    mod = _script()
+    assert mod.main(["--data", str(tmp_path / "data"), "--turns", "25", "--shifts", "60"]) == 0
+    out = capsys.readouterr().out
+    shape = spec.target.shape.value
+    # the turned target replayed directly: the script's share must be the same
+    turned = moved_target(spec, math.radians(25), 0.0, 0.0)
+    share = np.mean([rollout(turned, s).success for s in seqs])
+    # as demonstrated, both grasp; 6 cm towards the robot's axis the target would stand in the
+    # body: reported and skipped, so the shift's share is the other side's alone
+    t = spec.target
+    b = math.atan2(t.y, t.x) + math.pi / 2
+    away = moved_target(spec, 0.0, 0.06 * math.cos(b), 0.06 * math.sin(b))
+    share_away = np.mean([rollout(away, s).success for s in seqs])
+    assert f"| {shape}: demonstrations that grasp | 1 | 1.00 | {share:.2f} | {share_away:.2f} |" in out, out
+    assert f"skipped (the move leaves no valid scene): {spec.condition_id} shift -60" in out
+    assert "overlaps the robot's rest configuration" in out
+    assert mod.main(["--data", str(tmp_path / "data"), "--shape", "cylinder", "--turns", ""]) == 1
+    assert "no demonstrated grasping conditions matched" in capsys.readouterr().err
+
+
+def test_bad_arguments_name_the_problem(tmp_path, capsys):
+    mod = _script()
+    with pytest.raises(SystemExit):
+        mod.main(["--data", str(tmp_path)])
+    assert "not a demonstration dataset (no conditions/)" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        mod.main(["--data", str(tmp_path), "--turns", "5,x"])
+    assert "expected comma-separated numbers, got '5,x'" in capsys.readouterr().err
