@@ -21,9 +21,10 @@ from swim_demos import format as fmt
 
 
 def expert_test_success(task: str, n: int | None, seed: int = 0, workers: int = 2,
-                        expert: str = "default") -> dict[str, Any]:
+                        expert: str = "default", draw: int = 0) -> dict[str, Any]:
     """Plan one sequence per test condition, roll it out without rendering, check success
-    (``expert``: the variant the dataset was generated with)."""
+    (``expert``: the variant the dataset was generated with; ``draw``: the sampler's seed, the one
+    ``swim-flow eval --seed`` draws its test conditions with)."""
     from spirob.sampling import sample_conditions
     from swim_demos.experts.base import ExpertUnavailable, get_expert
 
@@ -31,7 +32,7 @@ def expert_test_success(task: str, n: int | None, seed: int = 0, workers: int = 
         get_expert(task, expert)
     except ExpertUnavailable as exc:
         return {"task": task, "expert": expert, "available": False, "reason": str(exc)}
-    specs = sample_conditions(task, "test", n=n)
+    specs = sample_conditions(task, "test", n=n, seed=draw)
     jobs = [(task, s.to_dict(), seed, expert) for s in specs]
     t0 = time.perf_counter()
     if workers > 1 and len(jobs) > 1:
@@ -46,7 +47,7 @@ def expert_test_success(task: str, n: int | None, seed: int = 0, workers: int = 
             cell = per_target.setdefault(spec.target.shape.value, [0, 0])
             cell[0] += int(r["success"])
             cell[1] += 1
-    return {"task": task, "expert": expert, "available": True, "n": len(results), "successes": ok,
+    return {"task": task, "expert": expert, "available": True, "draw": draw, "n": len(results), "successes": ok,
             "success_rate": ok / len(results) if results else None,
             "seconds": time.perf_counter() - t0, "per_target_shape": per_target,
             "failed_ids": [r["condition_id"] for r in results if not r["success"]],
@@ -227,6 +228,35 @@ def training_coverage(results: list[dict[str, Any]], episodes: list[dict[str, An
                              f"--split train`), got condition_id={cid!r}")
         cell = out.setdefault(r.get("target_shape") or "-", {"demonstrated": [0, 0], "redrawn": [0, 0]})
         c = cell["demonstrated" if cid in demonstrated else "redrawn"]
+        c[0] += bool(r["success"])
+        c[1] += 1
+    return out
+
+
+def expert_coverage(results: list[dict[str, Any]], specs: list[Any], missed: set[str]
+                    ) -> dict[str, dict[str, list[int]]]:
+    """A policy's test evaluation split by whether its expert grasps the same condition
+    (``expert_test_success``'s ``failed_ids``): ``{target: {"expert grasps": [policy grasps, n],
+    "expert misses": [...]}}``. ``specs`` are the conditions the bound was measured on; a result
+    whose target is not where that condition's is comes from another draw and is refused. Why: every
+    policy measured grasps none of the conditions its expert misses (docs/policy.md, "A twenty-fifth
+    lever"), so the expert's misses bound the policy."""
+    by_id = {s.condition_id: s for s in specs}
+    out: dict[str, dict[str, list[int]]] = {}
+    for i, r in enumerate(results):
+        cid = r.get("condition_id")
+        spec = by_id.get(cid)
+        if spec is None or "success" not in r:
+            raise ValueError(f"result {i + 1}: condition_id {cid!r} is not one of the {len(specs)} test conditions "
+                             f"the bound was measured on")
+        t = spec.target
+        xy = r.get("marker_xy")
+        if t is not None and (xy is None or abs(xy[0] - t.x) > 1e-4 or abs(xy[1] - t.y) > 1e-4):
+            raise ValueError(f"result {i + 1} ({cid}): its target is at {xy}, the bound's condition has it at "
+                             f"[{t.x}, {t.y}]: the evaluation used another --seed than the bound's --draw")
+        cell = out.setdefault(t.shape.value if t is not None else "-",
+                              {"expert grasps": [0, 0], "expert misses": [0, 0]})
+        c = cell["expert misses" if cid in missed else "expert grasps"]
         c[0] += bool(r["success"])
         c[1] += 1
     return out

@@ -45,3 +45,48 @@ def test_script_prints_the_table_and_refuses_an_unknown_expert(capsys) -> None:
     assert main(["--expert", "refined", "--conditions", "2", "--workers", "1"]) == 0
     out = capsys.readouterr().out
     assert "grasping, refined expert:" in out and "| target | grasped |" in out and "missed:" in out
+
+
+def _rows(specs, successes):
+    return [{"condition_id": s.condition_id, "task": "grasping", "success": ok,
+             "marker_xy": [s.target.x, s.target.y]} for s, ok in zip(specs, successes)]
+
+
+def test_coverage_splits_a_policy_by_what_its_expert_grasps() -> None:
+    from swim_demos.report import expert_coverage
+
+    specs = sample_conditions("grasping", "test", n=4)
+    missed = {specs[1].condition_id}
+    table = expert_coverage(_rows(specs, [True, False, True, False]), specs, missed)
+    total = {k: [sum(v[k][i] for v in table.values()) for i in (0, 1)] for k in ("expert grasps", "expert misses")}
+    assert total == {"expert grasps": [2, 3], "expert misses": [0, 1]}
+    assert table[specs[1].target.shape.value]["expert misses"][1] == 1
+    # the same ids from another draw: the targets stand elsewhere, so the rows are refused
+    other = sample_conditions("grasping", "test", n=4, seed=1)
+    with pytest.raises(ValueError, match=r"result 1 \(grasping-test-0000\): its target is at .* another --seed"):
+        expert_coverage(_rows(other, [True] * 4), specs, missed)
+    with pytest.raises(ValueError, match="result 1: condition_id 'grasping-test-0099' is not one of the 4"):
+        expert_coverage([{"condition_id": "grasping-test-0099", "success": True}], specs, missed)
+
+
+def test_script_splits_an_eval_and_names_a_bad_one(tmp_path, capsys) -> None:
+    import json
+
+    main = _script().main
+    specs = sample_conditions("grasping", "test", n=2)
+    good = tmp_path / "results.jsonl"
+    good.write_text("".join(json.dumps(r) + "\n" for r in _rows(specs, [True, False])))
+    assert main(["--expert", "canonical", "--conditions", "2", "--workers", "1", "--eval", str(good)]) == 0
+    out = capsys.readouterr().out
+    assert "test conditions of draw 0" in out and "| all | 1/2 | 0/0 |" in out, out
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text('{"condition_id": "grasping-test-0000"}\nnot json\n')
+    with pytest.raises(SystemExit):
+        main(["--conditions", "2", "--eval", str(bad)])
+    assert "bad.jsonl: line 2: not JSON" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["--eval", str(tmp_path / "none.jsonl")])
+    assert "none.jsonl: no such file" in capsys.readouterr().err
+    # rows of another draw: refused, by the row and the reason
+    assert main(["--expert", "canonical", "--conditions", "2", "--workers", "1", "--draw", "1", "--eval", str(good)]) == 2
+    assert "another --seed than the bound's --draw" in capsys.readouterr().err
