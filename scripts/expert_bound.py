@@ -1,7 +1,8 @@
 """An expert's test bound (run by hand): one planned sequence per held-out test condition, rolled
 out and checked again, per target shape — the upper bound a policy trained on that expert's
 demonstrations is measured against (docs/tasks.md). With ``--eval`` a policy's results on the same
-draw are split by whether the expert grasps each condition (docs/policy.md, "A twenty-fifth lever").
+draw are split by whether the expert grasps each condition (docs/policy.md, "The expert's reach
+bounds the policy's grasps").
 
     MUJOCO_GL=egl .venv/bin/python scripts/expert_bound.py --expert refined [--task grasping]
         [--conditions N] [--workers 2] [--draw K] [--json OUT] [--eval runs/eval/grasping_0/results.jsonl]

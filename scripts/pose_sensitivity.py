@@ -3,7 +3,7 @@ dataset is replayed on its own condition with the target turned (and, separately
 by a few offsets, and the share that still grasps is printed per target shape; with ``--policy``
 the policy is also rolled out (virtually, seed 0) on each demonstrated condition at the same
 offsets. Why: a policy reads a 4-px box at 112 px, so what a demonstration teaches must tolerate
-the yaw it gets wrong (docs/policy.md, "A twenty-fifth lever").
+the yaw it gets wrong (docs/policy.md, "The expert's reach bounds the policy's grasps").
 
     MUJOCO_GL=egl .venv/bin/python scripts/pose_sensitivity.py --data data/demos_canonical
         [--shape rectangular_prism] [--turns -20,-10,-5,5,10,20] [--shifts 3,6] [--policy checkpoints/swim_vla]

@@ -239,8 +239,8 @@ def expert_coverage(results: list[dict[str, Any]], specs: list[Any], missed: set
     (``expert_test_success``'s ``failed_ids``): ``{target: {"expert grasps": [policy grasps, n],
     "expert misses": [...]}}``. ``specs`` are the conditions the bound was measured on; a result
     whose target is not where that condition's is comes from another draw and is refused. Why: every
-    policy measured grasps none of the conditions its expert misses (docs/policy.md, "A twenty-fifth
-    lever"), so the expert's misses bound the policy."""
+    policy measured grasps (almost) none of the conditions its expert misses (docs/policy.md, "The
+    expert's reach bounds the policy's grasps"), so the expert's misses bound the policy."""
     by_id = {s.condition_id: s for s in specs}
     out: dict[str, dict[str, list[int]]] = {}
     for i, r in enumerate(results):

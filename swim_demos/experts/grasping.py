@@ -232,7 +232,7 @@ class RobustGraspingExpert(CanonicalGraspingExpert):
 
 #: The pose-robust variant's search: the robust one, each of its 8 replays also turning the target by
 #: N(0, 5 deg) and moving it by N(0, 2 mm) per axis. Why these: a box grasp replayed on the box turned
-#: by 5 deg grasps in half the cases, by 10 deg in a third (docs/policy.md, "A twenty-fifth lever"), and
+#: by 5 deg grasps in half the cases, by 10 deg in a third (docs/policy.md, "The expert's reach ..."), and
 #: 2 mm is under a pixel of the 256 px frame; larger moves leave almost no box grasp to choose.
 POSE_ROBUST_GRASP_SEARCH = replace(ROBUST_GRASP_SEARCH, robust_yaw_deg=5.0, robust_shift=0.002)
 

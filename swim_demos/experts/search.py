@@ -27,8 +27,8 @@ that grasp in most of those replays, as alike as the threshold allows among equa
 The replays are judged like any candidate but do not count against ``max_rollouts``. With
 ``robust_yaw_deg`` / ``robust_shift`` each replay also turns and moves the target a little (the
 policy sees a 4-px box at 112 px and cannot read its yaw to a few degrees, while a box grasp
-replayed on the box turned by 10 deg grasps in a third of the cases: docs/policy.md, "A
-twenty-fifth lever"), so the choice favours grasps that tolerate the pose the policy gets wrong.
+replayed on the box turned by 10 deg grasps in a third of the cases: docs/policy.md, "The expert's
+reach bounds the policy's grasps"), so the choice favours grasps that tolerate a pose read wrong.
 
 Command-space refinement (``SearchConfig.refine_after``): a profile family is a small set of shapes
 of torque over time; where none of them grasps (most box poses: the round loop stalls on a face),
