@@ -3,25 +3,16 @@ one sequence per held-out condition, counted per target shape, the misses named.
 
 from __future__ import annotations
 
-import importlib.util
 import os
-from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import pytest
+from script_helpers import load_script
 
 from spirob.sampling import sample_conditions
 from swim_demos.report import expert_test_success
 
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "expert_bound.py"
-
-
-def _script():
-    spec = importlib.util.spec_from_file_location("expert_bound", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def test_bound_counts_per_target_shape_and_names_the_misses() -> None:
@@ -37,7 +28,7 @@ def test_bound_counts_per_target_shape_and_names_the_misses() -> None:
 
 
 def test_script_prints_the_table_and_refuses_an_unknown_expert(capsys) -> None:
-    main = _script().main
+    main = load_script("expert_bound").main
     with pytest.raises(SystemExit) as exc:
         main(["--expert", "closed"])
     assert exc.value.code == 2
@@ -72,7 +63,7 @@ def test_coverage_splits_a_policy_by_what_its_expert_grasps() -> None:
 def test_script_splits_an_eval_and_names_a_bad_one(tmp_path, capsys) -> None:
     import json
 
-    main = _script().main
+    main = load_script("expert_bound").main
     specs = sample_conditions("grasping", "test", n=2)
     good = tmp_path / "results.jsonl"
     good.write_text("".join(json.dumps(r) + "\n" for r in _rows(specs, [True, False])))

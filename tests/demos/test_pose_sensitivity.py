@@ -6,13 +6,12 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import importlib.util
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
+from script_helpers import load_script
 
 from spirob.sampling import sample_conditions
 from swim_demos.experts.grasping import CanonicalGraspingExpert
@@ -20,14 +19,6 @@ from swim_demos.experts.search import moved_target
 from swim_demos.sim import rollout
 from swim_demos.generate import condition_seed
 
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "pose_sensitivity.py"
-
-
-def _script():
-    spec = importlib.util.spec_from_file_location("pose_sensitivity", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def test_replays_grasp_as_shown_and_not_on_a_target_moved_away(tmp_path, capsys):
@@ -41,7 +32,7 @@ def test_replays_grasp_as_shown_and_not_on_a_target_moved_away(tmp_path, capsys)
     (tmp_path / "data" / "conditions" / "grasping-train-0001").mkdir()
     (tmp_path / "data" / "conditions" / "grasping-train-0001" / "condition.json").write_text(
         json.dumps({"status": "failed", "spec": spec.to_dict(), "commands": []}))
-    mod = _script()
+    mod = load_script("pose_sensitivity")
     assert mod.main(["--data", str(tmp_path / "data"), "--turns", "25", "--shifts", "60"]) == 0
     out = capsys.readouterr().out
     shape = spec.target.shape.value
@@ -62,7 +53,7 @@ def test_replays_grasp_as_shown_and_not_on_a_target_moved_away(tmp_path, capsys)
 
 
 def test_bad_arguments_name_the_problem(tmp_path, capsys):
-    mod = _script()
+    mod = load_script("pose_sensitivity")
     with pytest.raises(SystemExit):
         mod.main(["--data", str(tmp_path)])
     assert "not a demonstration dataset (no conditions/)" in capsys.readouterr().err

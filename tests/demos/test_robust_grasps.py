@@ -66,12 +66,17 @@ def _spec():
     return sample_conditions("grasping", "train", n=1)[0]
 
 
-def test_robustness_counts_the_perturbed_replays_that_still_grasp() -> None:
+def _planned():
+    """The first training condition, its four canonical grasps, the physics env and the drive limits."""
     spec = _spec()
     seqs = CanonicalGraspingExpert().plan(spec, np.random.default_rng(condition_seed(0, spec.condition_id)), n=4)
     env = sim.physics_env()
     tmin, tmax = sim.torque_range(env)
-    limits = (tmin, float32_top(tmin, tmax))
+    return spec, seqs, env, (tmin, float32_top(tmin, tmax))
+
+
+def test_robustness_counts_the_perturbed_replays_that_still_grasp() -> None:
+    spec, seqs, env, limits = _planned()
     stats = SearchStats()
     quiet = SearchConfig(robust_trials=3, robust_noise=0.0, robust_gain=0.0)
     assert robustness(seqs, env, spec, grasp_score, quiet, np.random.default_rng(0), None, 0, limits,
@@ -144,11 +149,7 @@ def test_pose_perturbations_are_off_by_default_and_sized_when_on() -> None:
 def test_robustness_replays_on_the_moved_target() -> None:
     import swim_demos.experts.search as search
 
-    spec = _spec()
-    seqs = CanonicalGraspingExpert().plan(spec, np.random.default_rng(condition_seed(0, spec.condition_id)), n=4)
-    env = sim.physics_env()
-    tmin, tmax = sim.torque_range(env)
-    limits = (tmin, float32_top(tmin, tmax))
+    spec, seqs, env, limits = _planned()
     quiet = SearchConfig(robust_trials=2, robust_noise=0.0, robust_gain=0.0)
     orig = search.pose_perturbations
     t = spec.target

@@ -3,15 +3,13 @@ by whether the dataset demonstrates the evaluated draw."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
+from script_helpers import load_script
 
 from swim_demos.report import training_coverage
 
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "train_coverage.py"
 
 
 def _rows():
@@ -39,9 +37,7 @@ def test_a_test_split_result_is_refused_by_line():
 
 
 def test_script_prints_the_table_and_names_a_missing_file(tmp_path, capsys):
-    spec = importlib.util.spec_from_file_location("train_coverage", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script("train_coverage")
     (tmp_path / "r.jsonl").write_text("".join(json.dumps(r) + "\n" for r in _rows()))
     (tmp_path / "data").mkdir()
     (tmp_path / "data" / "episodes.jsonl").write_text("".join(json.dumps(e) + "\n" for e in _episodes()))
