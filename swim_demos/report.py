@@ -246,14 +246,20 @@ def expert_coverage(results: list[dict[str, Any]], specs: list[Any], missed: set
     for i, r in enumerate(results):
         cid = r.get("condition_id")
         spec = by_id.get(cid)
-        if spec is None or "success" not in r:
+        if spec is None:
             raise ValueError(f"result {i + 1}: condition_id {cid!r} is not one of the {len(specs)} test conditions "
                              f"the bound was measured on")
+        if not isinstance(r.get("success"), bool):
+            raise ValueError(f"result {i + 1} ({cid}): needs success true/false, got {r.get('success')!r}")
         t = spec.target
         xy = r.get("marker_xy")
-        if t is not None and (xy is None or abs(xy[0] - t.x) > 1e-4 or abs(xy[1] - t.y) > 1e-4):
-            raise ValueError(f"result {i + 1} ({cid}): its target is at {xy}, the bound's condition has it at "
-                             f"[{t.x}, {t.y}]: the evaluation used another --seed than the bound's --draw")
+        if t is not None:
+            if not (isinstance(xy, (list, tuple)) and len(xy) == 2 and all(isinstance(v, (int, float)) for v in xy)):
+                raise ValueError(f"result {i + 1} ({cid}): needs marker_xy [x, y] (the target's position, written "
+                                 f"by `swim-flow eval`) to check its draw, got {xy!r}")
+            if abs(xy[0] - t.x) > 1e-4 or abs(xy[1] - t.y) > 1e-4:
+                raise ValueError(f"result {i + 1} ({cid}): its target is at {xy}, the bound's condition has it at "
+                                 f"[{t.x}, {t.y}]: the evaluation used another --seed than the bound's --draw")
         cell = out.setdefault(t.shape.value if t is not None else "-",
                               {"expert grasps": [0, 0], "expert misses": [0, 0]})
         c = cell["expert misses" if cid in missed else "expert grasps"]

@@ -58,6 +58,11 @@ def test_coverage_splits_a_policy_by_what_its_expert_grasps() -> None:
         expert_coverage(_rows(other, [True] * 4), specs, missed)
     with pytest.raises(ValueError, match="result 1: condition_id 'grasping-test-0099' is not one of the 4"):
         expert_coverage([{"condition_id": "grasping-test-0099", "success": True}], specs, missed)
+    row = _rows(specs[:1], [True])[0]
+    with pytest.raises(ValueError, match=r"result 1 \(grasping-test-0000\): needs success true/false, got None"):
+        expert_coverage([{**row, "success": None}], specs, missed)
+    with pytest.raises(ValueError, match=r"needs marker_xy \[x, y\] .* got 'here'"):
+        expert_coverage([{**row, "marker_xy": "here"}], specs, missed)
 
 
 def test_script_splits_an_eval_and_names_a_bad_one(tmp_path, capsys) -> None:
