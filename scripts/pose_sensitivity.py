@@ -33,7 +33,6 @@ def main(argv: list[str] | None = None) -> int:
     import numpy as np
 
     from spirob.scene import SceneSpec, SceneSpecError
-    from swim_demos.experts.search import moved_target
     from swim_demos.sim import physics_env, rollout
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -52,11 +51,11 @@ def main(argv: list[str] | None = None) -> int:
 
     def moved(spec, kind: str, value: float, sign: int = 1):
         if kind == "turn":
-            return moved_target(spec, math.radians(value), 0.0, 0.0)
+            return spec.with_target_moved(math.radians(value), 0.0, 0.0)
         t = spec.target
         bearing = math.atan2(t.y, t.x) + math.pi / 2  # across the line from the base to the target
         d = sign * value / 1000
-        return moved_target(spec, 0.0, d * math.cos(bearing), d * math.sin(bearing))
+        return spec.with_target_moved(0.0, d * math.cos(bearing), d * math.sin(bearing))
 
     policy = env_render = None
     if args.policy is not None:

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from enum import Enum
 from pathlib import Path
 from typing import Any, Iterable, Mapping
@@ -263,6 +263,20 @@ class SceneSpec:
         """Re-check a constructed spec (raises ``SceneSpecError``); returns self for chaining."""
         _parse_spec(self.to_dict(), workspace)
         return self
+
+    def with_target_moved(self, turn: float, dx: float, dy: float) -> "SceneSpec":
+        """The same scene with its target turned by ``turn`` rad about its centre and moved by
+        (dx, dy) m, validated: a ``SceneSpecError`` if that puts it in the body or another object.
+        Why: how narrow a grasp is in the target's pose is measured by replaying it on such scenes."""
+        if turn == 0 and dx == 0 and dy == 0:
+            return self
+        i = self.target_index
+        if i is None:
+            raise ValueError(f"{self.condition_id}: the pose perturbation needs a target, the scene has none")
+        t = self.objects[i]
+        objects = list(self.objects)
+        objects[i] = replace(t, x=t.x + dx, y=t.y + dy, yaw=t.yaw + turn)
+        return replace(self, objects=tuple(objects)).validate()
 
 
 # ----- parsing and validation ---------------------------------------------------------------

@@ -47,7 +47,7 @@ verified from reset (the simulation is deterministic), so the accepted sequence 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any, Callable, Protocol
 
 import numpy as np
@@ -429,22 +429,6 @@ def pose_perturbations(cfg: SearchConfig, rng: np.random.Generator, k: int
             for a, b, c in z]
 
 
-def moved_target(spec: Any, turn: float, dx: float, dy: float) -> Any:
-    """The same scene with its target turned by ``turn`` rad about its centre and moved by (dx, dy);
-    a SceneSpecError if that puts it in the body or another object."""
-    if turn == 0 and dx == 0 and dy == 0:
-        return spec
-    i = spec.target_index
-    if i is None:
-        raise ValueError(f"{spec.condition_id}: the pose perturbation needs a target, the scene has none")
-    t = spec.objects[i]
-    objects = list(spec.objects)
-    objects[i] = replace(t, x=t.x + dx, y=t.y + dy, yaw=t.yaw + turn)
-    moved = replace(spec, objects=tuple(objects))
-    moved.validate()
-    return moved
-
-
 def robustness(seqs: list[np.ndarray], env: Any, spec: Any, score_fn: Callable[[Any], float],
                cfg: SearchConfig, rng: np.random.Generator, check: Callable[[Any], bool] | None,
                start: int, limits: tuple[float, float], stats: SearchStats) -> np.ndarray:
@@ -454,7 +438,7 @@ def robustness(seqs: list[np.ndarray], env: Any, spec: Any, score_fn: Callable[[
     specs = []
     for pose in pose_perturbations(cfg, rng, len(draws)):
         try:
-            specs.append(moved_target(spec, *pose))
+            specs.append(spec.with_target_moved(*pose))
         except SceneSpecError:  # moved into the body or another object: replay the pose as is
             specs.append(spec)
             stats.extra["pose_invalid"] = stats.extra.get("pose_invalid", 0) + 1

@@ -14,7 +14,6 @@ from spirob.sampling import sample_conditions
 from swim_demos.report import expert_test_success
 
 
-
 def test_bound_counts_per_target_shape_and_names_the_misses() -> None:
     """The first 12 test conditions: the canonical expert misses box 0011 (docs/tasks.md)."""
     r = expert_test_success("grasping", 12, workers=1, expert="canonical")

@@ -15,10 +15,8 @@ from script_helpers import load_script
 
 from spirob.sampling import sample_conditions
 from swim_demos.experts.grasping import CanonicalGraspingExpert
-from swim_demos.experts.search import moved_target
-from swim_demos.sim import rollout
 from swim_demos.generate import condition_seed
-
+from swim_demos.sim import rollout
 
 
 def test_replays_grasp_as_shown_and_not_on_a_target_moved_away(tmp_path, capsys):
@@ -37,13 +35,13 @@ def test_replays_grasp_as_shown_and_not_on_a_target_moved_away(tmp_path, capsys)
     out = capsys.readouterr().out
     shape = spec.target.shape.value
     # the turned target replayed directly: the script's share must be the same
-    turned = moved_target(spec, math.radians(25), 0.0, 0.0)
+    turned = spec.with_target_moved(math.radians(25), 0.0, 0.0)
     share = np.mean([rollout(turned, s).success for s in seqs])
     # as demonstrated, both grasp; 6 cm towards the robot's axis the target would stand in the
     # body: reported and skipped, so the shift's share is the other side's alone
     t = spec.target
     b = math.atan2(t.y, t.x) + math.pi / 2
-    away = moved_target(spec, 0.0, 0.06 * math.cos(b), 0.06 * math.sin(b))
+    away = spec.with_target_moved(0.0, 0.06 * math.cos(b), 0.06 * math.sin(b))
     share_away = np.mean([rollout(away, s).success for s in seqs])
     assert f"| {shape}: demonstrations that grasp | 1 | 1.00 | {share:.2f} | {share_away:.2f} |" in out, out
     assert f"skipped (the move leaves no valid scene): {spec.condition_id} shift -60" in out

@@ -114,23 +114,6 @@ def test_robust_expert_plans_verified_grasps_more_robust_than_its_pool() -> None
 
 # ----- the target's pose in the robust replays (``robust_yaw_deg`` / ``robust_shift``) -----------
 
-def test_moved_target_turns_and_moves_only_the_target() -> None:
-    from swim_demos.experts.search import moved_target
-
-    spec = _spec()
-    assert moved_target(spec, 0.0, 0.0, 0.0) is spec
-    moved = moved_target(spec, 0.1, 0.002, -0.001)
-    i = spec.target_index
-    t, m = spec.objects[i], moved.objects[i]
-    assert (m.yaw - t.yaw, m.x - t.x, m.y - t.y) == pytest.approx((0.1, 0.002, -0.001))
-    assert (m.shape, m.size, m.aspect, m.colour) == (t.shape, t.size, t.aspect, t.colour)
-    assert [o for k, o in enumerate(moved.objects) if k != i] == [o for k, o in enumerate(spec.objects) if k != i]
-    assert moved.instruction == spec.instruction and spec.objects[i].yaw == t.yaw  # the original is untouched
-    no_target = replace(spec, objects=tuple(o for o in spec.objects if o is not t))
-    with pytest.raises(ValueError, match="needs a target"):
-        moved_target(no_target, 0.1, 0.0, 0.0)
-
-
 def test_pose_perturbations_are_off_by_default_and_sized_when_on() -> None:
     from swim_demos.experts.search import pose_perturbations
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 
@@ -24,7 +25,7 @@ from spirob.sampling import (
     sample_conditions,
     split_of_cell,
 )
-from spirob.scene import Colour, Direction, ObjectSpec, Role, SceneSpec, Shape, Task
+from spirob.scene import Colour, Direction, ObjectSpec, Role, SceneSpec, SceneSpecError, Shape, Task
 from spirob.success import evaluate
 
 TASKS = list(Task)
@@ -234,3 +235,21 @@ def test_confusers_never_touch_the_test_split_or_packing(default_sets):
             sample_conditions("reaching", "train", n=1, confusers=bad)
     assert sample_conditions("packing", "train", confusers=1.0) == default_sets[(Task.PACKING, "train")]
     assert sample_conditions("reaching", "test", confusers=0.0) == default_sets[(Task.REACHING, "test")]
+
+
+def test_with_target_moved_turns_and_moves_only_the_target() -> None:
+    spec = sample_conditions("grasping", "train", n=1)[0]
+    assert spec.with_target_moved(0.0, 0.0, 0.0) is spec
+    moved = spec.with_target_moved(0.1, 0.002, -0.001)
+    i = spec.target_index
+    t, m = spec.objects[i], moved.objects[i]
+    assert (m.yaw - t.yaw, m.x - t.x, m.y - t.y) == pytest.approx((0.1, 0.002, -0.001))
+    assert (m.shape, m.size, m.aspect, m.colour) == (t.shape, t.size, t.aspect, t.colour)
+    assert [o for k, o in enumerate(moved.objects) if k != i] == [o for k, o in enumerate(spec.objects) if k != i]
+    assert moved.instruction == spec.instruction and spec.objects[i].yaw == t.yaw  # the original is untouched
+    no_target = dataclasses.replace(spec, objects=tuple(o for o in spec.objects if o is not t))
+    with pytest.raises(ValueError, match="needs a target"):
+        no_target.with_target_moved(0.1, 0.0, 0.0)
+    t = spec.target
+    with pytest.raises(SceneSpecError, match="overlaps the robot's rest configuration"):
+        spec.with_target_moved(0.0, 0.0, -t.y)  # onto the robot's axis, where the body lies at rest
