@@ -226,11 +226,17 @@ def training_coverage(results: list[dict[str, Any]], episodes: list[dict[str, An
         if not isinstance(cid, str) or "-train-" not in cid or "success" not in r:
             raise ValueError(f"result {i + 1}: needs a training condition_id and success (from `swim-flow eval "
                              f"--split train`), got condition_id={cid!r}")
-        cell = out.setdefault(r.get("target_shape") or "-", {"demonstrated": [0, 0], "redrawn": [0, 0]})
-        c = cell["demonstrated" if cid in demonstrated else "redrawn"]
-        c[0] += bool(r["success"])
-        c[1] += 1
+        _tally(out, r.get("target_shape") or "-", ("demonstrated", "redrawn"),
+               "demonstrated" if cid in demonstrated else "redrawn", r["success"])
     return out
+
+
+def _tally(out: dict[str, dict[str, list[int]]], target: str, cells: tuple[str, str], cell: str,
+           success: Any) -> None:
+    """Count one result into ``out[target][cell]`` = [successes, results] (both cells start at 0)."""
+    c = out.setdefault(target, {k: [0, 0] for k in cells})[cell]
+    c[0] += bool(success)
+    c[1] += 1
 
 
 def expert_coverage(results: list[dict[str, Any]], specs: list[Any], missed: set[str]
@@ -260,9 +266,6 @@ def expert_coverage(results: list[dict[str, Any]], specs: list[Any], missed: set
             if abs(xy[0] - t.x) > 1e-4 or abs(xy[1] - t.y) > 1e-4:
                 raise ValueError(f"result {i + 1} ({cid}): its target is at {xy}, the bound's condition has it at "
                                  f"[{t.x}, {t.y}]: the evaluation used another --seed than the bound's --draw")
-        cell = out.setdefault(t.shape.value if t is not None else "-",
-                              {"expert grasps": [0, 0], "expert misses": [0, 0]})
-        c = cell["expert misses" if cid in missed else "expert grasps"]
-        c[0] += bool(r["success"])
-        c[1] += 1
+        _tally(out, t.shape.value if t is not None else "-", ("expert grasps", "expert misses"),
+               "expert misses" if cid in missed else "expert grasps", r["success"])
     return out
