@@ -1,4 +1,6 @@
-"""Which training task does the frozen MiniLM put each held-out phrasing next to? Run by hand:
+"""Which training task does the frozen MiniLM put each held-out phrasing next to?
+
+Run by hand:
 
     .venv/bin/python benchmarks/phrasings.py [--object "green hexagonal prism"] [--csv out.csv]
 
@@ -35,7 +37,7 @@ def nearest_by_task(text_side, text: str, train: list[tuple[str, torch.Tensor]])
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--object", default="green hexagonal prism", help="object named in the templates")
     ap.add_argument("--direction", default="left")
     ap.add_argument("--csv", default="", help="also write the rows to this CSV file")

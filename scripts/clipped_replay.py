@@ -26,7 +26,7 @@ def main(argv: list[str] | None = None) -> int:
     from spirob.scene import SceneSpec
     from swim_demos.sim import physics_env, rollout
 
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", type=Path, required=True, help="a demonstration dataset directory")
     ap.add_argument("--task", default="grasping", choices=["packing", "reaching", "grasping"])
     ap.add_argument("--ceiling", type=float, default=None, help="N m (default: the data's larger q99)")

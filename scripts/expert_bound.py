@@ -23,7 +23,7 @@ def main(argv: list[str] | None = None) -> int:
     from swim_demos.experts.base import expert_variants
     from swim_demos.report import expert_test_success
 
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--task", default="grasping", choices=["packing", "reaching", "grasping"])
     ap.add_argument("--expert", default="default", help="expert name (see `swim-flow demos generate --expert`)")
     ap.add_argument("--conditions", type=int, default=None, help="first N test conditions (default: all)")

@@ -35,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     from spirob.scene import SceneSpec, SceneSpecError
     from swim_demos.sim import physics_env, rollout
 
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", type=Path, required=True, help="a demonstration dataset directory")
     ap.add_argument("--shape", action="append", default=None,
                     help="target shape(s) to measure (repeatable; default: every grasped shape)")

@@ -66,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     from swim_demos.experts.grasping import RefinedGraspingExpert
     from swim_demos.generate import condition_seed
 
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--boxes", type=int, nargs="+", default=[46, 52, 64, 92], help="grasping test indices")
     ap.add_argument("--out", type=Path, default=Path("docs/images/refined_box_grasps.png"))
     args = ap.parse_args(argv)

@@ -16,7 +16,7 @@ def main(argv: list[str] | None = None) -> int:
     from swim_demos import format as fmt
     from swim_demos.report import training_coverage
 
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--eval", type=Path, required=True, help="results.jsonl of `swim-flow eval --split train`")
     ap.add_argument("--data", type=Path, required=True, help="the dataset the policy was trained on")
     args = ap.parse_args(argv)
