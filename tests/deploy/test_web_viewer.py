@@ -15,17 +15,18 @@ from __future__ import annotations
 
 import json
 import os
-import queue
 import shutil
 import signal
 import subprocess
 import sys
-import threading
 import time
 import uuid
 from pathlib import Path
 
 import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "runtime"))
+from flow_helpers import processes_with, read_view_url  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 SHOTS = ROOT / "recordings" / "screenshots"
@@ -33,37 +34,6 @@ CHROMIUM_ARGS = ["--no-sandbox", "--use-gl=angle", "--use-angle=swiftshader", "-
                  "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run"]
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(420)]
-
-
-def _with_marker(marker: str) -> list[int]:
-    pids = []
-    for d in os.listdir("/proc"):
-        if d.isdigit() and int(d) != os.getpid():
-            try:
-                if marker.encode() in open(f"/proc/{d}/environ", "rb").read() and ") Z " not in open(f"/proc/{d}/stat").read():
-                    pids.append(int(d))
-            except OSError:
-                continue
-    return pids
-
-
-def _read_url(proc: subprocess.Popen, timeout_s: float = 60.0) -> tuple[str | None, str]:
-    """The address ``swim-flow view`` prints, read from its stdout by a thread (no blocking read here)."""
-    lines: queue.Queue = queue.Queue()
-    threading.Thread(target=lambda: [lines.put(ln) for ln in proc.stdout] + [lines.put(None)], daemon=True).start()
-    out, deadline = "", time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        try:
-            line = lines.get(timeout=0.5)
-        except queue.Empty:
-            continue
-        if line is None:
-            break
-        out += line
-        url = next((w for w in line.split() if w.startswith("http://127.0.0.1:")), None)
-        if url:
-            return url, out
-    return None, out
 
 
 def _recording(tmp_path: Path) -> Path:
@@ -95,7 +65,7 @@ def test_swim_recording_loads_in_the_web_viewer(tmp_path):
     timings: dict[str, float] = {}
     shot = SHOTS / f"web_viewer_{rrd.stem}.png"
     try:
-        url, out = _read_url(view)
+        url, out = read_view_url(view)
         assert url, f"swim-flow view printed no address: {out!r} {view.poll()} {view.stderr.read() if view.poll() is not None else ''}"
         timings["served_s"] = time.monotonic() - t0
         with pw.sync_playwright() as p:
@@ -152,9 +122,9 @@ def test_swim_recording_loads_in_the_web_viewer(tmp_path):
             except subprocess.TimeoutExpired:
                 view.kill()
         deadline = time.monotonic() + 10
-        while _with_marker(marker) and time.monotonic() < deadline:
+        while processes_with(marker) and time.monotonic() < deadline:
             time.sleep(0.2)
-        left = _with_marker(marker)
+        left = processes_with(marker)
         for pid in left:
             os.kill(pid, signal.SIGKILL)
     assert view.returncode == 0, view.stderr.read()

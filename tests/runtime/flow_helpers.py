@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import json
 import os
+import queue
 import subprocess
 import sys
 import textwrap
+import threading
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -56,3 +59,22 @@ def describe(pids: list[int]) -> list[str]:
 
 def load_summary(p: Path) -> dict:
     return json.loads(p.read_text())
+
+
+def read_view_url(proc: subprocess.Popen, timeout_s: float = 60.0) -> tuple[str | None, str]:
+    """The address ``swim-flow view`` prints, read from its stdout by a thread (no blocking read here)."""
+    lines: queue.Queue = queue.Queue()
+    threading.Thread(target=lambda: [lines.put(ln) for ln in proc.stdout] + [lines.put(None)], daemon=True).start()
+    out, deadline = "", time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            line = lines.get(timeout=0.5)
+        except queue.Empty:
+            continue
+        if line is None:
+            break
+        out += line
+        url = next((w for w in line.split() if w.startswith("http://127.0.0.1:")), None)
+        if url:
+            return url, out
+    return None, out

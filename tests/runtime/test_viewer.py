@@ -3,19 +3,17 @@
 from __future__ import annotations
 
 import os
-import queue
 import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
 import urllib.request
 import uuid
 
 import numpy as np
 import pytest
-from flow_helpers import ROOT, processes_with
+from flow_helpers import ROOT, processes_with, read_view_url
 
 from swim_flow import viewer as V
 from swim_flow.cli import main
@@ -90,25 +88,6 @@ def test_view_refuses_bad_input_before_starting_anything(rrd, tmp_path, capsys):
         busy.close()
 
 
-def _read_url(proc: subprocess.Popen, timeout_s: float = 60.0) -> tuple[str | None, str]:
-    """The address ``swim-flow view`` prints, read from its stdout by a thread (no blocking read here)."""
-    lines: queue.Queue = queue.Queue()
-    threading.Thread(target=lambda: [lines.put(ln) for ln in proc.stdout] + [lines.put(None)], daemon=True).start()
-    out, deadline = "", time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        try:
-            line = lines.get(timeout=0.5)
-        except queue.Empty:
-            continue
-        if line is None:
-            break
-        out += line
-        url = next((w for w in line.split() if w.startswith("http://127.0.0.1:")), None)
-        if url:
-            return url, out
-    return None, out
-
-
 def _ignore_sigint() -> None:  # in the child before exec: what a parent that ignores Ctrl-C passes on
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
@@ -118,7 +97,7 @@ def _start_view(rrd, marker: str, sigint_ignored: bool = False) -> tuple[subproc
                              "--web-viewer-port", "0", str(rrd)], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env={**os.environ, "SWIM_VIEW_TEST": marker},
                             preexec_fn=_ignore_sigint if sigint_ignored else None)
-    url, out = _read_url(proc)
+    url, out = read_view_url(proc)
     assert url, (out, proc.poll())
     return proc, url
 
