@@ -6,6 +6,7 @@ bounds the policy's grasps").
 
     MUJOCO_GL=egl .venv/bin/python scripts/expert_bound.py --expert refined [--task grasping]
         [--conditions N] [--workers 2] [--draw K] [--json OUT] [--eval runs/eval/grasping_0/results.jsonl]
+    .venv/bin/python scripts/expert_bound.py --bound OUT --eval runs/other_eval/grasping_0/results.jsonl
 """
 
 from __future__ import annotations
@@ -24,35 +25,39 @@ def main(argv: list[str] | None = None) -> int:
     from swim_demos.report import expert_test_success
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--task", default="grasping", choices=["packing", "reaching", "grasping"])
-    ap.add_argument("--expert", default="default", help="expert name (see `swim-flow demos generate --expert`)")
+    ap.add_argument("--task", default=None, choices=["packing", "reaching", "grasping"],
+                    help="the task (default grasping, or the --bound file's)")
+    ap.add_argument("--expert", default=None,
+                    help="expert name (see `swim-flow demos generate --expert`; default: the default expert)")
     ap.add_argument("--conditions", type=int, default=None, help="first N test conditions (default: all)")
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--draw", type=int, default=0,
+    ap.add_argument("--draw", type=int, default=None,
                     help="the test conditions' draw: the --seed of the `swim-flow eval` to compare with (default 0)")
     ap.add_argument("--json", type=Path, default=None, help="write the whole result here")
+    ap.add_argument("--bound", type=Path, default=None,
+                    help="a bound written by --json before: use it instead of planning every condition again "
+                         "(its task, expert, draw and count must agree with any of those given)")
     ap.add_argument("--eval", type=Path, default=None,
                     help="a `swim-flow eval` results.jsonl of the same draw: its successes split by the expert's")
     args = ap.parse_args(argv)
-    rows = None
-    if args.eval is not None:
-        if not args.eval.is_file():
-            ap.error(f"--eval {args.eval}: no such file")
-        rows = []
-        for k, line in enumerate(args.eval.read_text().splitlines(), start=1):
-            try:
-                row = json.loads(line) if line.strip() else None
-            except json.JSONDecodeError as exc:
-                ap.error(f"--eval {args.eval}: line {k}: not JSON ({exc.msg})")
-            if isinstance(row, dict) and row.get("task") == args.task:
-                rows.append(row)
-    if args.expert not in expert_variants(args.task):
-        ap.error(f"--expert: {args.task} has no expert {args.expert!r} (known: {', '.join(expert_variants(args.task))})")
+    if args.eval is not None and not args.eval.is_file():
+        ap.error(f"--eval {args.eval}: no such file")
     if args.workers < 1 or (args.conditions is not None and args.conditions < 1):
         ap.error("--workers and --conditions must be >= 1")
-    r = expert_test_success(args.task, args.conditions, workers=args.workers, expert=args.expert, draw=args.draw)
-    print(f"{args.task}, {args.expert} expert: {r['successes']}/{r['n']} test conditions of draw {args.draw} "
-          f"in {r['seconds'] / 60:.1f} min ({args.workers} workers)")
+    saved = _saved_bound(ap, args) if args.bound is not None else None
+    task = saved["task"] if saved else args.task or "grasping"
+    rows = _eval_rows(ap, args.eval, task) if args.eval is not None else None
+    if saved:
+        r = saved
+        print(f"{r['task']}, {r['expert']} expert: {r['successes']}/{r['n']} test conditions of draw {r['draw']} "
+              f"(saved in {args.bound})")
+    else:
+        expert = args.expert or "default"
+        if expert not in expert_variants(task):
+            ap.error(f"--expert: {task} has no expert {expert!r} (known: {', '.join(expert_variants(task))})")
+        r = expert_test_success(task, args.conditions, workers=args.workers, expert=expert, draw=args.draw or 0)
+        print(f"{r['task']}, {r['expert']} expert: {r['successes']}/{r['n']} test conditions of draw {r['draw']} "
+              f"in {r['seconds'] / 60:.1f} min ({args.workers} workers)")
     if r["per_target_shape"]:
         print("| target | grasped |\n|---|---|")
         for shape, (ok, n) in sorted(r["per_target_shape"].items()):
@@ -64,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
         from spirob.sampling import sample_conditions
         from swim_demos.report import expert_coverage
 
-        specs = sample_conditions(args.task, "test", n=r["n"], seed=args.draw)
+        specs = sample_conditions(r["task"], "test", n=r["n"], seed=r["draw"])
         try:
             table = expert_coverage(rows, specs, set(r["failed_ids"]))
         except ValueError as exc:
@@ -79,6 +84,40 @@ def main(argv: list[str] | None = None) -> int:
             print(f"| {shape.replace('_', ' ')} | {c['expert grasps'][0]}/{c['expert grasps'][1]} | "
                   f"{c['expert misses'][0]}/{c['expert misses'][1]} |")
     return 0
+
+
+def _saved_bound(ap: argparse.ArgumentParser, args: argparse.Namespace) -> dict:
+    """A bound from ``--json``, checked to be the one the other arguments ask for."""
+    where = f"--bound {args.bound}"
+    try:
+        r = json.loads(args.bound.read_text())
+    except FileNotFoundError:
+        ap.error(f"{where}: no such file")
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        ap.error(f"{where}: not a bound written by --json ({exc})")
+    if not isinstance(r, dict) or r.get("available") is False:
+        ap.error(f"{where}: not a bound written by --json" + (f" ({r.get('reason')})" if isinstance(r, dict) else ""))
+    missing = [k for k in ("task", "expert", "draw", "n", "successes", "failed_ids", "per_target_shape") if k not in r]
+    if missing:
+        ap.error(f"{where}: has no {', '.join(missing)} (written by an older version? measure it again with --json)")
+    for flag, key, given in (("--task", "task", args.task), ("--expert", "expert", args.expert),
+                             ("--draw", "draw", args.draw), ("--conditions", "n", args.conditions)):
+        if given is not None and given != r[key]:
+            ap.error(f"{where}: measured with {key} {r[key]!r}, not the {flag} {given!r} asked for")
+    return r
+
+
+def _eval_rows(ap: argparse.ArgumentParser, path: Path, task: str) -> list[dict]:
+    """The rows of ``task`` in a results.jsonl; a line that is not JSON is named."""
+    rows = []
+    for k, line in enumerate(path.read_text().splitlines(), start=1):
+        try:
+            row = json.loads(line) if line.strip() else None
+        except json.JSONDecodeError as exc:
+            ap.error(f"--eval {path}: line {k}: not JSON ({exc.msg})")
+        if isinstance(row, dict) and row.get("task") == task:
+            rows.append(row)
+    return rows
 
 
 if __name__ == "__main__":

@@ -85,3 +85,46 @@ def test_script_splits_an_eval_and_names_a_bad_one(tmp_path, capsys) -> None:
     # rows of another draw: refused, by the row and the reason
     assert main(["--expert", "canonical", "--conditions", "2", "--workers", "1", "--draw", "1", "--eval", str(good)]) == 2
     assert "another --seed than the bound's --draw" in capsys.readouterr().err
+
+
+def test_a_saved_bound_splits_an_eval_without_planning_again(tmp_path, capsys) -> None:
+    """``--json`` then ``--bound``: the same split, no expert run; a bound of another draw, expert or
+    size, or a file that is no bound, is refused by name."""
+    import json
+
+    main = load_script("expert_bound").main
+    specs = sample_conditions("grasping", "test", n=2)
+    results = tmp_path / "results.jsonl"
+    results.write_text("".join(json.dumps(r) + "\n" for r in _rows(specs, [True, True])))
+    saved = tmp_path / "bound.json"
+    args = ["--expert", "canonical", "--conditions", "2", "--workers", "1"]
+    assert main([*args, "--json", str(saved), "--eval", str(results)]) == 0
+    planned = capsys.readouterr().out
+    assert main(["--bound", str(saved), "--eval", str(results)]) == 0
+    reused = capsys.readouterr().out
+    assert f"(saved in {saved})" in reused and " min (" not in reused
+    assert planned.split("\n", 1)[1] == reused.split("\n", 1)[1]  # everything after the first line
+    # a doctored bound (the expert missed condition 0000): the split follows the file, so it was read
+    doctored = {**json.loads(saved.read_text()), "failed_ids": [specs[0].condition_id]}
+    saved.write_text(json.dumps(doctored))
+    assert main(["--bound", str(saved), "--eval", str(results)]) == 0
+    assert "| all | 1/1 | 1/1 |" in capsys.readouterr().out
+    for extra, want in ((["--draw", "1"], "measured with draw 0, not the --draw 1 asked for"),
+                        (["--expert", "refined"], "measured with expert 'canonical', not the --expert 'refined'"),
+                        (["--conditions", "3"], "measured with n 2, not the --conditions 3")):
+        with pytest.raises(SystemExit):
+            main(["--bound", str(saved), *extra])
+        assert want in capsys.readouterr().err, extra
+    old = tmp_path / "old.json"
+    old.write_text(json.dumps({k: v for k, v in doctored.items() if k != "draw"}))
+    with pytest.raises(SystemExit):
+        main(["--bound", str(old)])
+    assert "old.json: has no draw (written by an older version?" in capsys.readouterr().err
+    for name, text in (("list.json", "[1, 2]"), ("text.json", "not json")):
+        (tmp_path / name).write_text(text)
+        with pytest.raises(SystemExit):
+            main(["--bound", str(tmp_path / name)])
+        assert f"{name}: not a bound written by --json" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["--bound", str(tmp_path / "none.json")])
+    assert "none.json: no such file" in capsys.readouterr().err
