@@ -5,8 +5,16 @@ the policy is also rolled out (virtually, seed 0) on each demonstrated condition
 offsets. Why: a policy reads a 4-px box at 112 px, so what a demonstration teaches must tolerate
 the yaw it gets wrong (docs/policy.md, "The expert's reach bounds the policy's grasps").
 
+With ``--command-trials N`` each demonstration is also replayed on the pose as given with N command
+perturbations of the robust expert's size (``swim_demos.experts.search.perturbations``: AR(1) noise,
+a gain on both drives; the same N draws for every demonstration), its last command held
+``robust_extend`` steps longer and the grasp judged at the end: how wide the grasp is in command
+space, the way a policy's commands miss it. Conditions the refined expert solved (their search's
+successes came from command-space refinement) get rows of their own.
+
     MUJOCO_GL=egl .venv/bin/python scripts/pose_sensitivity.py --data data/demos_canonical
         [--shape rectangular_prism] [--turns -20,-10,-5,5,10,20] [--shifts 3,6] [--policy checkpoints/swim_vla]
+        [--command-trials 8]
 """
 
 from __future__ import annotations
@@ -29,11 +37,18 @@ def _floats(text: str) -> list[float]:
         raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
 
 
+def _refined(meta: dict) -> bool:
+    """Whether the condition's grasps came from the refined expert's command-space refinement."""
+    extra = (meta.get("search") or {}).get("extra") or {}
+    return bool(extra.get("from_refine"))
+
+
 def main(argv: list[str] | None = None) -> int:
     import numpy as np
 
     from spirob.scene import SceneSpec, SceneSpecError
-    from swim_demos.sim import physics_env, rollout
+    from swim_demos.experts.search import SearchConfig, perturbations
+    from swim_demos.sim import physics_env, rollout, torque_range
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", type=Path, required=True, help="a demonstration dataset directory")
@@ -43,7 +58,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--shifts", type=_floats, default=[3, 6],
                     help="mm across the robot's line of sight to the target, each taken both ways")
     ap.add_argument("--policy", type=Path, default=None, help="also roll this checkpoint out at the turns")
+    ap.add_argument("--command-trials", type=int, default=0,
+                    help="also replay each demonstration with this many command perturbations (default 0: off)")
     args = ap.parse_args(argv)
+    if args.command_trials < 0:
+        ap.error(f"--command-trials must be >= 0, got {args.command_trials}")
     conditions = args.data / "conditions"
     if not conditions.is_dir():
         ap.error(f"--data {args.data}: not a demonstration dataset (no conditions/)")
@@ -65,6 +84,9 @@ def main(argv: list[str] | None = None) -> int:
 
         policy, env_render = Policy.load(args.policy), SpiRobEnv(render=True)
     env = physics_env()
+    tmin, tmax = torque_range(env)
+    search_cfg = SearchConfig(robust_trials=args.command_trials)
+    draws = perturbations(search_cfg, np.random.default_rng(0)) if args.command_trials else []
     demos: dict[str, collections.defaultdict] = collections.defaultdict(lambda: collections.defaultdict(list))
     rolled: dict[str, collections.defaultdict] = collections.defaultdict(lambda: collections.defaultdict(list))
     n_cond: collections.Counter = collections.Counter()
@@ -74,10 +96,17 @@ def main(argv: list[str] | None = None) -> int:
         if meta.get("status") != "ok" or not meta.get("commands"):
             continue
         spec = SceneSpec.from_dict(meta["spec"])
-        shape = spec.target.shape.value
-        if args.shape and shape not in args.shape:
+        if args.shape and spec.target.shape.value not in args.shape:
             continue
+        shape = spec.target.shape.value + (" (refined)" if _refined(meta) else "")
         n_cond[shape] += 1
+        for cmds in meta["commands"] if draws else []:
+            longer = np.asarray(cmds, np.float64)
+            longer = np.concatenate([longer, np.repeat(longer[-1:], search_cfg.robust_extend, axis=0)])
+            demos[shape][("held", 0)].append(rollout(spec, longer, env).success)
+            for gain, noise in draws:
+                perturbed = np.clip(gain * longer + noise[:len(longer)], tmin, tmax)
+                demos[shape][("commands", 0)].append(rollout(spec, perturbed, env).success)
         for kind, value in offsets:
             variants = []
             for sign in ((1,) if kind == "turn" else (1, -1)):
@@ -94,9 +123,13 @@ def main(argv: list[str] | None = None) -> int:
         print("no demonstrated grasping conditions matched", file=sys.stderr)
         return 1
     head = " | ".join(f"{k} {v:+g}{' deg' if k == 'turn' else ' mm'}" for k, v in offsets)
-    print(f"| target | conditions | {head} |\n|---|---|{'---|' * len(offsets)}")
+    columns = list(offsets)
+    if draws:
+        head += f" | held {search_cfg.robust_extend} steps longer | commands perturbed ({len(draws)} each)"
+        columns += [("held", 0), ("commands", 0)]
+    print(f"| target | conditions | {head} |\n|---|---|{'---|' * len(columns)}")
     for shape in sorted(n_cond):
-        row = " | ".join(f"{np.mean(demos[shape][o]):.2f}" for o in offsets)
+        row = " | ".join(f"{np.mean(demos[shape][o]):.2f}" for o in columns)
         print(f"| {shape}: demonstrations that grasp | {n_cond[shape]} | {row} |")
         if policy is not None:
             row = " | ".join(f"{np.mean(rolled[shape][o]):.2f}" if rolled[shape][o] else "-" for o in offsets)

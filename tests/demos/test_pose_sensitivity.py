@@ -58,3 +58,39 @@ def test_bad_arguments_name_the_problem(tmp_path, capsys):
     with pytest.raises(SystemExit):
         mod.main(["--data", str(tmp_path), "--turns", "5,x"])
     assert "expected comma-separated numbers, got '5,x'" in capsys.readouterr().err
+
+
+def test_command_perturbations_are_replayed_and_refined_conditions_get_their_own_row(tmp_path, capsys):
+    """``--command-trials 2``: each demonstration held 10 steps longer, then under the same two
+    perturbations the robust expert draws; a condition whose grasps came from refinement is
+    reported apart, so the shares of both rows are checked against direct replays."""
+    from swim_demos.experts.search import SearchConfig, perturbations
+    from swim_demos.sim import torque_range
+
+    specs = sample_conditions("grasping", "train", n=2)
+    expert = CanonicalGraspingExpert()
+    data = tmp_path / "data" / "conditions"
+    planned = {}
+    for k, spec in enumerate(specs):
+        seqs = expert.plan(spec, np.random.default_rng(condition_seed(0, spec.condition_id)), n=1)
+        planned[spec.condition_id] = seqs
+        (data / spec.condition_id).mkdir(parents=True)
+        (data / spec.condition_id / "condition.json").write_text(json.dumps({
+            "status": "ok", "spec": spec.to_dict(), "commands": [np.asarray(s, float).tolist() for s in seqs],
+            "search": {"extra": {"from_refine": k}}}))  # the second one counts as refined
+    mod = load_script("pose_sensitivity")
+    assert mod.main(["--data", str(tmp_path / "data"), "--turns", "", "--shifts", "", "--command-trials", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "| held 10 steps longer | commands perturbed (2 each) |" in out, out
+    tmin, tmax = torque_range()
+    draws = perturbations(SearchConfig(robust_trials=2), np.random.default_rng(0))
+    for k, spec in enumerate(specs):
+        seq = np.asarray(planned[spec.condition_id][0], np.float64)
+        longer = np.concatenate([seq, np.repeat(seq[-1:], 10, axis=0)])
+        held = float(rollout(spec, longer).success)
+        perturbed = np.mean([rollout(spec, np.clip(g * longer + z[:len(longer)], tmin, tmax)).success for g, z in draws])
+        label = spec.target.shape.value + (" (refined)" if k else "")
+        assert f"| {label}: demonstrations that grasp | 1 | 1.00 | {held:.2f} | {perturbed:.2f} |" in out, (label, out)
+    with pytest.raises(SystemExit):
+        mod.main(["--data", str(tmp_path / "data"), "--command-trials", "-1"])
+    assert "--command-trials must be >= 0, got -1" in capsys.readouterr().err
