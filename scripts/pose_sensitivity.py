@@ -38,7 +38,8 @@ def _floats(text: str) -> list[float]:
 
 
 def _refined(meta: dict) -> bool:
-    """Whether the condition's grasps came from the refined expert's command-space refinement."""
+    """Whether some of the condition's search successes came from command-space refinement (the
+    refined expert's fallback, which only starts where the profiles found no grasp)."""
     extra = (meta.get("search") or {}).get("extra") or {}
     return bool(extra.get("from_refine"))
 
@@ -47,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     import numpy as np
 
     from spirob.scene import SceneSpec, SceneSpecError
-    from swim_demos.experts.search import SearchConfig, perturbations
+    from swim_demos.experts.search import SearchConfig, held_longer, perturbations, perturbed
     from swim_demos.sim import physics_env, rollout, torque_range
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -101,12 +102,11 @@ def main(argv: list[str] | None = None) -> int:
         shape = spec.target.shape.value + (" (refined)" if _refined(meta) else "")
         n_cond[shape] += 1
         for cmds in meta["commands"] if draws else []:
-            longer = np.asarray(cmds, np.float64)
-            longer = np.concatenate([longer, np.repeat(longer[-1:], search_cfg.robust_extend, axis=0)])
+            longer = held_longer(cmds, search_cfg.robust_extend)
             demos[shape][("held", 0)].append(rollout(spec, longer, env).success)
             for gain, noise in draws:
-                perturbed = np.clip(gain * longer + noise[:len(longer)], tmin, tmax)
-                demos[shape][("commands", 0)].append(rollout(spec, perturbed, env).success)
+                replay = perturbed(longer, gain, noise, (tmin, tmax))
+                demos[shape][("commands", 0)].append(rollout(spec, replay, env).success)
         for kind, value in offsets:
             variants = []
             for sign in ((1,) if kind == "turn" else (1, -1)):

@@ -429,6 +429,21 @@ def pose_perturbations(cfg: SearchConfig, rng: np.random.Generator, k: int
             for a, b, c in z]
 
 
+def held_longer(seq: np.ndarray, extend: int) -> np.ndarray:
+    """``seq`` (float64) with its last command held ``extend`` steps longer, at most ``MAX_STEPS``."""
+    seq = np.asarray(seq, np.float64)
+    return np.concatenate([seq, np.repeat(seq[-1:], extend, axis=0)])[:MAX_STEPS]
+
+
+def perturbed(cmds: np.ndarray, gain: float, noise: np.ndarray, limits: tuple[float, float],
+              start: int = 0) -> np.ndarray:
+    """A copy of ``cmds`` whose steps from ``start`` on are scaled by ``gain`` with ``noise`` added
+    (one of ``perturbations``' draws) and clipped to the drive ``limits``."""
+    out = cmds.copy()
+    out[start:] = np.clip(gain * out[start:] + noise[start:len(out)], *limits)
+    return out
+
+
 def robustness(seqs: list[np.ndarray], env: Any, spec: Any, score_fn: Callable[[Any], float],
                cfg: SearchConfig, rng: np.random.Generator, check: Callable[[Any], bool] | None,
                start: int, limits: tuple[float, float], stats: SearchStats) -> np.ndarray:
@@ -444,12 +459,10 @@ def robustness(seqs: list[np.ndarray], env: Any, spec: Any, score_fn: Callable[[
             stats.extra["pose_invalid"] = stats.extra.get("pose_invalid", 0) + 1
     rates = np.zeros(len(seqs))
     for i, seq in enumerate(seqs):
-        seq = np.asarray(seq, np.float64)
-        longer = np.concatenate([seq, np.repeat(seq[-1:], cfg.robust_extend, axis=0)])[:MAX_STEPS]
+        longer = held_longer(seq, cfg.robust_extend)
         wins = 0
         for (gain, noise), moved in zip(draws, specs):
-            cmds = longer.copy()
-            cmds[start:] = np.clip(gain * cmds[start:] + noise[start:len(cmds)], lo, hi)
+            cmds = perturbed(longer, gain, noise, (lo, hi), start)
             ok, _, _ = rollout(env, moved, cmds, score_fn, True, cfg.hold, check, start=start)
             wins += ok is not None
         rates[i] = wins / len(draws)

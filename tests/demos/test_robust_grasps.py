@@ -156,3 +156,19 @@ def test_pose_robust_expert_is_the_robust_one_with_the_pose_perturbed() -> None:
     assert (pose.robust_yaw_deg, pose.robust_shift) == (5.0, 0.002)
     assert replace(pose, robust_yaw_deg=0.0, robust_shift=0.0) == robust
     assert (robust.robust_yaw_deg, robust.robust_shift) == (0.0, 0.0)  # the robust lever's data is unchanged
+
+
+def test_a_replay_held_longer_stays_within_the_episode_and_takes_any_draw():
+    """``held_longer`` caps a long demonstration at MAX_STEPS, so every draw of ``perturbations``
+    (MAX_STEPS rows) fits it; ``perturbed`` leaves the steps before ``start`` as they were."""
+    from swim_demos.experts.search import MAX_STEPS, SearchConfig, held_longer, perturbations, perturbed
+
+    seq = np.linspace(0.0, 0.1, 2 * (MAX_STEPS - 5)).reshape(-1, 2).astype(np.float32)
+    longer = held_longer(seq, 10)
+    assert longer.shape == (MAX_STEPS, 2) and longer.dtype == np.float64
+    np.testing.assert_array_equal(longer[-5:], np.repeat(seq[-1:], 5, axis=0))
+    (gain, noise), = perturbations(SearchConfig(robust_trials=1), np.random.default_rng(0))
+    out = perturbed(longer, gain, noise, (0.0, 0.05), start=3)
+    np.testing.assert_array_equal(out[:3], longer[:3])
+    np.testing.assert_allclose(out[3:], np.clip(gain * longer[3:] + noise[3:], 0.0, 0.05))
+    assert out.max() <= 0.05
