@@ -42,7 +42,8 @@ def register(subparsers: Any) -> None:
                         "(swim_demos/experts/wrap_feedback.py), grasping=robust the canonical grasps that "
                         "survive most perturbed replays, grasping=pose_robust those that also survive the target "
                         "turned and moved a little, grasping=refined the canonical grasps and, where "
-                        "they find none, grasps refined from their best in command space; default: each "
+                        "they find none, grasps refined from their best in command space, grasping=ratchet "
+                        "grasps that ease and re-pull the drive in cycles; default: each "
                         "task's own expert")
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
     g.set_defaults(func=_generate)

@@ -215,7 +215,8 @@ _VARIANTS: dict[str, dict[str, str]] = {
                           "canonical": "swim_demos.experts.grasping:CanonicalGraspingExpert",
                           "robust": "swim_demos.experts.grasping:RobustGraspingExpert",
                           "pose_robust": "swim_demos.experts.grasping:PoseRobustGraspingExpert",
-                          "refined": "swim_demos.experts.grasping:RefinedGraspingExpert"},
+                          "refined": "swim_demos.experts.grasping:RefinedGraspingExpert",
+                          "ratchet": "swim_demos.experts.grasping:RatchetGraspingExpert"},
 }
 
 

@@ -32,6 +32,17 @@ start from one identical frame, yet 85 of 148 conditions mix grasps that swing a
 grasps that do not, and 97 mix grasps with and without a release; a policy sees only the frame, so
 it has to guess which of them it is in, chunk after chunk.
 
+The ratchet variant (``RatchetGraspingExpert``, ``--expert grasping=ratchet``): a ramp, then one to
+four cycles of *ease and re-pull* (the active drive eased to 30-95 % of its level while the passive
+one rises by up to 0.10 N m, then pulled on past the last level, each cycle a step nearer the drive
+limit). Why: a profile grasps a box only if its one release comes while the tip is free of the
+corner it caught on, so a box grasp holds for that timing alone (perturbed by a policy-sized
+command error, canonical box grasps grasp in 0.32 of replays, cylinders in 0.54); every cycle of a
+ratchet is another chance for the caught tip to spring past the corner and wind on, and the
+refined grasps that did grasp boxes (docs/tasks.md) ease and re-pull short of the limit in just
+this way. Sampled round one canonical ratchet (``RATCHET_X``), the four chosen compactly, as the
+canonical variant.
+
 Branching at the stall (``GraspProfiles.tails``, ``SearchConfig.branch_min_score``): a rollout
 that came within ~30 deg of a grasp (score >= 355: >= 3 links and a ~265 deg wrap) is continued
 from its best step, not from where the profile planned its release: hold there while pulling
@@ -48,8 +59,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from spirob.scene import SceneSpec, Task
-from swim_demos.experts.base import SearchStats
-from swim_demos.experts.search import SearchConfig, gated, ramp, run_search, two_channel
+from swim_demos.experts.base import MAX_STEPS, SearchStats
+from swim_demos.experts.search import SearchConfig, gated, log_range, ramp, run_search, two_channel
 
 MAX_RAMP_STEPS = 40
 TAIL_STEPS = 4
@@ -81,7 +92,7 @@ class GraspProfiles:
         swing_amp = 0.08 * gated(x[0], 0.4)
         pre_steps = 2 + int(round(6 * x[1]))
         precurl = 0.02 * gated(x[2], 0.5)
-        rate = math.exp(math.log(0.001) + x[3] * (math.log(0.03) - math.log(0.001)))
+        rate = log_range(x[3], 0.001, 0.03)
         lo = min(self.tau_contact, 0.8 * self.tmax)
         peak = lo + x[4] * (self.tmax - lo)
         co = 0.05 * gated(x[5], 0.3)
@@ -100,7 +111,7 @@ class GraspProfiles:
         if x[8] >= RELEASE_GATE:  # release the caught tip, then wind on to the drive limit
             low = 0.7 * x[9] * peak
             act.append(np.full(1 + int(round(4 * x[10])), low))
-            rerate = math.exp(math.log(0.004) + x[11] * (math.log(0.02) - math.log(0.004)))
+            rerate = log_range(x[11], 0.004, 0.02)
             up = int(np.clip(math.ceil((self.tmax - low) / rerate), 1, MAX_RAMP_STEPS))
             act.append(ramp(self.tmax, up, 1.0, low))
             act.append(np.full(TAIL_STEPS, self.tmax))
@@ -206,6 +217,61 @@ class GraspingExpert:
                           check=enough_contacts, label="grasping expert", prefix=prefix)
 
 
+#: The ratchet family's canonical point: the median of the parameters that grasped the first 32
+#: training conditions (27 planned, 114 successes) when sampled uniformly: a 2-step onset, a ~4.5
+#: mN m/step ramp to 39 % of the way from contact to the drive limit, co-contraction ~16 mN m, then
+#: two cycles that ease to 67 % for 3 steps with the passive drive ~54 mN m higher and re-pull at
+#: ~8 mN m/step to 64 % of the way to the limit, holding 3 steps at each level.
+RATCHET_X = np.array([0.44, 0.44, 0.39, 0.52, 0.49, 0.45, 0.57, 0.59, 0.54, 0.64, 0.35, 0.49])
+#: Spread of the ratchet variant's fresh samples round ``RATCHET_X`` (x units).
+RATCHET_STD = 0.15
+#: Most ease-and-re-pull cycles of one ratchet.
+RATCHET_MAX_CYCLES = 4
+#: A ratchet's longest sequence: the episode less the hold its success must survive.
+RATCHET_STEPS = MAX_STEPS - GRASP_SEARCH.hold
+
+
+@dataclass
+class RatchetGraspProfiles(GraspProfiles):
+    """A ramp, then ease-and-re-pull cycles (module docstring, ratchet variant). x in [0, 1]^12:
+
+        x0 onset delay 0..4 steps                 x1 ramp speed (log 1..30 mN m/step)
+        x2 ramp peak (contact torque .. limit)    x3 co-contraction (30 % none)
+        x4 ramp shape exponent 0.6..1.8           x5 cycles 1..4
+        x6 ease to 30..95 % of the level          x7 ease steps 1..4
+        x8 passive rise while easing 0..0.10 N m  x9 each re-pull's share of the way to the limit
+        x10 re-pull speed (log 4..30 mN m/step)   x11 hold steps at each level 1..5
+    """
+
+    dim: int = 12
+
+    def build(self, x: np.ndarray) -> np.ndarray:
+        x = np.clip(np.asarray(x, np.float64), 0.0, 1.0)
+        delay = int(round(4 * x[0]))
+        rate = log_range(x[1], 0.001, 0.03)
+        lo = min(self.tau_contact, 0.8 * self.tmax)
+        peak = lo + x[2] * (self.tmax - lo)
+        co = 0.05 * gated(x[3], 0.3)
+        cycles = 1 + int(round((RATCHET_MAX_CYCLES - 1) * x[5]))
+        ease, ease_steps, rise = 0.3 + 0.65 * x[6], 1 + int(round(3 * x[7])), 0.10 * x[8]
+        rerate, hold = log_range(x[10], 0.004, 0.03), 1 + int(round(4 * x[11]))
+        steps = int(np.clip(math.ceil(peak / rate), 1, MAX_RAMP_STEPS))
+        act = [np.zeros(delay), ramp(peak, steps, 0.6 + 1.2 * x[4]), np.full(hold, peak)]
+        pas = [np.zeros(delay), co * np.minimum(1.0, np.arange(1, steps + 1) / 5.0), np.full(hold, co)]
+        level = peak
+        for _ in range(cycles):
+            low, new = ease * level, level + x[9] * (self.tmax - level)
+            up = int(np.clip(math.ceil(max(new - low, 1e-6) / rerate), 1, MAX_RAMP_STEPS))
+            act += [np.full(ease_steps, low), ramp(new, up, 1.0, low), np.full(hold, new)]
+            pas += [np.full(ease_steps, co + rise), np.linspace(co + rise, co, up), np.full(hold, co)]
+            level = new
+        seq = two_channel(np.concatenate(act), np.concatenate(pas), self.side)[:RATCHET_STEPS]
+        return np.clip(seq, 0.0, self.tmax)
+
+    def sample(self, rng: np.random.Generator) -> np.ndarray:
+        return np.clip(RATCHET_X + RATCHET_STD * rng.standard_normal(self.dim), 0.0, 1.0)
+
+
 class CanonicalGraspingExpert(GraspingExpert):
     """``Expert`` for grasping whose demonstrations are consistent (module docstring, canonical
     variant): ``CanonicalGraspProfiles`` and a compact choice of the four."""
@@ -213,6 +279,21 @@ class CanonicalGraspingExpert(GraspingExpert):
     family_class = CanonicalGraspProfiles
 
     def __init__(self, config: SearchConfig = replace(GRASP_SEARCH, selection="compact")):
+        super().__init__(config)
+
+
+#: The ratchet variant's search: the canonical one, verifying each candidate as the float32 the
+#: dataset records (``SearchConfig.float32_commands``).
+RATCHET_GRASP_SEARCH = replace(GRASP_SEARCH, selection="compact", float32_commands=True)
+
+
+class RatchetGraspingExpert(CanonicalGraspingExpert):
+    """``Expert`` for grasping whose grasps ease and re-pull (module docstring, ratchet variant):
+    ``RatchetGraspProfiles`` searched and chosen as the canonical variant's."""
+
+    family_class = RatchetGraspProfiles
+
+    def __init__(self, config: SearchConfig = RATCHET_GRASP_SEARCH):
         super().__init__(config)
 
 

@@ -46,6 +46,7 @@ verified from reset (the simulation is deterministic), so the accepted sequence 
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Any, Callable, Protocol
@@ -129,6 +130,11 @@ class SearchConfig:
     refine_knots: int = 10
     refine_length: int = 80
     refine_parents: int = 4
+    #: Round every candidate to float32 before its rollout, so that what succeeds is the very sequence
+    #: the dataset records (``run_search`` returns float32). Off for the experts whose datasets were made
+    #: without it (their searches stay reproducible); the ratchet expert needs it: one of its cylinder
+    #: grasps held with the float64 torques and stalled at 189 deg once they were rounded.
+    float32_commands: bool = False
 
     def validate(self) -> "SearchConfig":
         for name in ("batch", "max_rollouts", "hold"):
@@ -354,6 +360,8 @@ def run_search(spec: Any, family: ProfileFamily, rng: np.random.Generator, n: in
             if stats.rollouts >= cfg.max_rollouts:
                 break
             c.commands = np.clip(c.commands, tmin, top)
+            if cfg.float32_commands:
+                c.commands = c.commands.astype(np.float32).astype(np.float64)
             stats.rollouts += 1
             c.accepted, c.score, c.best_step = rollout(env, spec, c.commands, score_fn, cfg.early_stop,
                                                        cfg.hold, check, start=start)
@@ -504,6 +512,11 @@ def two_channel(active: np.ndarray, passive: np.ndarray, side: float) -> np.ndar
     """Stack (active, passive) into (left, right) for a target on the ``side`` (> 0 = left)."""
     a, p = np.asarray(active, float), np.asarray(passive, float)
     return np.stack([a, p], axis=1) if side > 0 else np.stack([p, a], axis=1)
+
+
+def log_range(u: float, lo: float, hi: float) -> float:
+    """``lo`` .. ``hi`` on a log scale as ``u`` goes 0 .. 1 (rates and speeds of the profiles)."""
+    return math.exp(math.log(lo) + u * (math.log(hi) - math.log(lo)))
 
 
 def gated(u: float, threshold: float) -> float:

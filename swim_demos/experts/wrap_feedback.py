@@ -25,7 +25,6 @@ demonstration (replayed open-loop, the simulation is deterministic, and checked 
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 
@@ -33,7 +32,7 @@ import numpy as np
 
 from spirob.scene import SceneSpec, Task
 from swim_demos.experts.base import ExpertPlanError, MAX_STEPS, SearchStats, min_distance, select_distinct
-from swim_demos.experts.search import float32_top, gated
+from swim_demos.experts.search import float32_top, gated, log_range
 
 DIM = 10
 MAX_RELEASES = 3
@@ -43,10 +42,6 @@ HOLD = 3
 #: Share of candidates drawn near a success once one exists (the rest stay uniform: diversity).
 LOCAL_SHARE = 0.5
 LOCAL_STD = 0.12
-
-
-def _log_range(u: float, lo: float, hi: float) -> float:
-    return math.exp(math.log(lo) + u * (math.log(hi) - math.log(lo)))
 
 
 @dataclass
@@ -69,13 +64,13 @@ class WrapController:
             raise ValueError(f"WrapController.x: expected {DIM} parameters, got shape {x.shape}")
         self.swing = 0.08 * gated(x[0], 0.4)
         self.swing_steps = 2 + int(round(6 * x[1]))
-        self.approach_rate = _log_range(x[2], 0.004, 0.03)
-        self.wrap_rate = _log_range(x[3], 0.001, 0.015)
+        self.approach_rate = log_range(x[2], 0.004, 0.03)
+        self.wrap_rate = log_range(x[3], 0.001, 0.015)
         self.cocontraction = 0.05 * gated(x[4], 0.3)
         self.window = 2 + int(round(3 * x[5]))
         self.release_level = 0.7 * x[6]
         self.release_steps = 1 + int(round(4 * x[7]))
-        self.rewrap_rate = _log_range(x[8], 0.004, 0.02)
+        self.rewrap_rate = log_range(x[8], 0.004, 0.02)
         self.stall_deg = 1.0 + 5.0 * x[9]
         if self.swing > 0 and self.active == 0.0:
             self.phase = "swing"

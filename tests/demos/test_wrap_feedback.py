@@ -125,7 +125,8 @@ def test_feedback_expert_gives_up_on_an_impossible_target() -> None:
 
 
 def test_expert_variants_are_chosen_by_name_and_checked() -> None:
-    assert expert_variants("grasping") == ("default", "feedback", "canonical", "robust", "pose_robust", "refined")
+    assert expert_variants("grasping") == ("default", "feedback", "canonical", "robust", "pose_robust", "refined",
+                                          "ratchet")
     assert expert_variants("packing") == ("default",)
     assert isinstance(get_expert("grasping", "feedback"), FeedbackGraspingExpert)
     with pytest.raises(ExpertUnavailable, match="no expert 'feedback' for task 'reaching'"):
