@@ -9,6 +9,7 @@
 # Measured (49.3 min, 27 samples/s, 2 threads): packing 50/50, reaching 138/150, grasping 287/500 (fp32,
 # draws 0-4) against 50, 133, 306; stars 60/142 (88 for the refined lever), boxes 25/111 (25); held-out
 # phrasings 47 / 57 (45 / 60). Not adopted (docs/policy.md, "A twenty-sixth lever").
+name: swim_vla_ratchet_expert
 horizon: 15
 action_dim: 2
 proprio_dim: 2
